@@ -1,0 +1,104 @@
+"""``armlab modes`` and ``armlab simulate``: the physics core from the shell.
+
+``simulate`` sits here rather than in ``plant`` because closed-loop inputs
+(``--controller``) need ``controllers``, which ``plant`` must not import.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("modes", help="natural frequencies and βL of a rig's mode set",
+                       description="Frequencies (Hz) and βL of the rig's mode set (hub locked for "
+                                   "clamped-free), and the flexible-mode frequencies of the linearised "
+                                   "model with the hub free.")
+    p.add_argument("--rig", required=True, help="rig TOML file or built-in rig name")
+    p.add_argument("--modes", type=int, help="number of modes (default: the rig's model.modes)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run_modes)
+
+    s = sub.add_parser("simulate", help="write a measurement file from the plant model",
+                       description="Simulate a rig (with optional hidden effects) and write a "
+                                   "measurement CSV in the spec's format.")
+    s.add_argument("--rig", required=True, help="rig TOML file or built-in rig name")
+    s.add_argument("--input", required=True,
+                   help="step | pulses | chirp | prbs | zero | FILE.csv (columns t and the rig's inputs)")
+    s.add_argument("--duration", type=float, required=True, help="seconds")
+    s.add_argument("--out", required=True, help="output CSV path ('-' for stdout)")
+    s.add_argument("--effect", action="append", default=[], metavar="ID:param=value",
+                   help="hidden effect, repeatable (lists as a;b;c), e.g. hub_coulomb_friction:torque=0.05")
+    s.add_argument("--amplitude", type=float, help="excitation amplitude (N m; default per input)")
+    s.add_argument("--seed", type=int, default=0, help="noise and PRBS seed")
+    s.add_argument("--no-noise", action="store_true", help="ideal sensors")
+    s.set_defaults(func=run_simulate)
+
+
+def run_modes(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from plant.errors import InputError
+    from plant.flexarm.model import arm_model, system_frequencies_hz
+    from plant.flexarm.strain import strain_inverse
+    from plant.rig import load_rig
+
+    rig = load_rig(args.rig)
+    if rig.kind != "flexible_arm":
+        raise InputError(f"rig {rig.name!r} is a {rig.kind}; 'armlab modes' needs a flexible_arm rig")
+    n = args.modes or rig.model.modes
+    if not 1 <= n <= 10:
+        raise InputError(f"--modes = {n}: must be between 1 and 10")
+    m = arm_model(rig, modes=n)
+    inv = strain_inverse(m.C_eps) if m.C_eps.shape[0] >= n else None
+    out = {
+        "rig": rig.name,
+        "boundary": rig.model.boundary,
+        "modes": n,
+        "frequencies_hz": [float(f) for f in m.clamped_frequencies_hz()],
+        "beta_l": [float(b) for b in m.modes.beta],
+        "system_frequencies_hz": [float(f) for f in system_frequencies_hz(m)],
+        "strain_condition_number": None if inv is None else inv.cond,
+    }
+    if args.json:
+        json.dump(out, sys.stdout)
+        sys.stdout.write("\n")
+        return 0
+    locked = "hub locked" if rig.model.boundary == "clamped-free" else "hub inertia in the BCs"
+    print(f"{rig.name}: {n} {rig.model.boundary} modes ({locked})")
+    print(f"{'mode':>4}  {'βL':>10}  {'f (Hz)':>10}  {'hub-free f (Hz)':>16}")
+    sysf = out["system_frequencies_hz"]
+    for i in range(n):
+        print(f"{i + 1:>4}  {out['beta_l'][i]:>10.6f}  {out['frequencies_hz'][i]:>10.4f}  "
+              f"{sysf[i] if i < len(sysf) else float('nan'):>16.4f}")
+    if inv is not None:
+        print(f"strain → q condition number: {inv.cond:.3g}")
+    del np
+    return 0
+
+
+def run_simulate(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from plant.excitation import NAMES, excitation, input_from_csv
+    from plant.rig import load_rig
+    from plant.simulate import simulate, truth_for
+
+    rig = load_rig(args.rig)
+    truth = truth_for(rig, args.effect)
+    if args.input in NAMES:
+        U = excitation(rig, args.input, args.duration, amplitude=args.amplitude, seed=args.seed)
+    else:
+        U = input_from_csv(rig, Path(args.input), args.duration)
+    meta = {"input": args.input, "effects": " ".join(args.effect) or "none"}
+    print(f"simulating {rig.name} for {args.duration:g} s, input {args.input}, "
+          f"effects: {meta['effects']}", file=sys.stderr)
+    rec = simulate(rig, U, args.duration, truth, noise=not args.no_noise, seed=args.seed, meta=meta)
+    if args.out == "-":
+        rec.write_csv(sys.stdout)
+    else:
+        rec.write_csv(args.out)
+        print(f"wrote {rec.n} samples to {args.out}", file=sys.stderr)
+    return 0

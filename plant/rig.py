@@ -1,0 +1,508 @@
+"""Rig files: TOML → typed, validated, immutable descriptions of a rig.
+
+The format is the user-facing contract of ``shared/spec/rig-and-data.md`` §1–2.
+All values are SI. Unknown keys and tables are allowed and kept (``extras``),
+so a file survives a load → dump round trip. Every problem raises one
+:class:`~plant.errors.RigError` naming the key, the value and the rule.
+
+Two kinds exist: :class:`FlexArmRig` (``kind = "flexible_arm"``) and
+:class:`ScaraRig` (``kind = "scara"``). :func:`load_rig` accepts a path or the
+name of a built-in rig under ``rigs/``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, is_dataclass
+from importlib import resources
+from pathlib import Path
+from types import MappingProxyType
+from typing import Any, Mapping, Union
+
+from plant.errors import RigError
+from plant.tomlio import dumps_toml
+
+KINDS = ("flexible_arm", "scara")
+BOUNDARIES = ("clamped-free", "pinned-free")
+
+# Datasheet rotor inertias (seed 001 appendix A, physics-notes §8), kg m²: used
+# to split the hub inertia into a motor side and a clamp side when a hidden
+# hub compliance or backlash is simulated and the file gives no rotor inertia.
+ROTOR_INERTIA = {"0642-31-011": 1.35582e-4, "0643-33-004": 2.14671e-4, "0644-36-012": 2.59865e-4}
+
+
+# --------------------------------------------------------------------------- flexible arm
+@dataclass(frozen=True)
+class Beam:
+    """Uniform Euler–Bernoulli beam (seed 000 §2.1). SI units."""
+
+    length: float          # m
+    width: float           # m
+    thickness: float       # m
+    youngs_modulus: float  # Pa
+    density: float         # kg/m³
+
+    @property
+    def area(self) -> float:
+        """Cross-section, m²."""
+        return self.width * self.thickness
+
+    @property
+    def second_moment(self) -> float:
+        """Second moment of area about the bending axis, I = w t³/12, m⁴."""
+        return self.width * self.thickness**3 / 12.0
+
+    @property
+    def rho_a(self) -> float:
+        """Mass per length ρA, kg/m."""
+        return self.density * self.area
+
+    @property
+    def ei(self) -> float:
+        """Bending stiffness EI, N m²."""
+        return self.youngs_modulus * self.second_moment
+
+    @property
+    def mass(self) -> float:
+        """Beam mass m_b = ρAL, kg."""
+        return self.rho_a * self.length
+
+
+@dataclass(frozen=True)
+class Hub:
+    inertia: float  # kg m² about the joint axis: rotor + clamp + tach, beam excluded
+
+
+@dataclass(frozen=True)
+class Tip:
+    mass: float = 0.0     # kg, point mass at x = L
+    inertia: float = 0.0  # kg m², the tip body's own inertia about its centre
+
+
+@dataclass(frozen=True)
+class Motor:
+    torque_constant: float     # N m / A
+    back_emf_constant: float   # V s / rad
+    resistance: float          # Ω, winding + terminal
+    inductance: float          # H
+    peak_torque: float         # N m
+    continuous_torque: float | None = None   # N m
+    friction_torque_max: float | None = None  # N m (datasheet, not in the nominal model)
+    rotor_inertia: float | None = None       # kg m², part of hub.inertia on the motor side
+    model: str | None = None
+
+    def rotor_inertia_or_default(self, hub_inertia: float) -> float:
+        """Rotor-side inertia for drive-train effects, kg m².
+
+        The file's ``rotor_inertia`` if given, else the datasheet value of a
+        known motor model, else 10 % of the hub inertia; never more than 90 %
+        of the hub inertia (the clamp side must keep some).
+        """
+        j = self.rotor_inertia
+        if j is None:
+            j = ROTOR_INERTIA.get(self.model or "", 0.1 * hub_inertia)
+        return min(j, 0.9 * hub_inertia)
+
+
+@dataclass(frozen=True)
+class Gauges:
+    positions: tuple[float, ...]  # m from the joint axis
+
+
+@dataclass(frozen=True)
+class ArmSensors:
+    encoder_counts: int = 16384  # per revolution
+    tach_noise: float = 0.15     # rad/s, standard deviation
+    strain_noise: float = 1.5e-6  # –, standard deviation per gauge
+
+    @property
+    def encoder_step(self) -> float:
+        """Angle quantum, rad."""
+        return 2.0 * math.pi / self.encoder_counts
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    modes: int = 2
+    boundary: str = "clamped-free"
+
+
+@dataclass(frozen=True)
+class Sampling:
+    rate: float = 1000.0  # Hz
+
+    @property
+    def period(self) -> float:
+        """Sample time, s."""
+        return 1.0 / self.rate
+
+
+@dataclass(frozen=True)
+class FlexArmRig:
+    name: str
+    arm: Beam
+    hub: Hub
+    tip: Tip
+    motor: Motor
+    gauges: Gauges
+    sensors: ArmSensors
+    model: ModelOptions
+    sampling: Sampling
+    extras: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
+    kind: str = "flexible_arm"
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """Measurement columns (spec §1), time excluded."""
+        return ("torque", "theta", "theta_dot") + tuple(f"eps{k + 1}" for k in range(len(self.gauges.positions)))
+
+    @property
+    def input_channels(self) -> tuple[str, ...]:
+        return ("torque",)
+
+
+# --------------------------------------------------------------------------- SCARA
+@dataclass(frozen=True)
+class ScaraLink:
+    length: float    # m
+    mass: float      # kg, link body
+    com: float       # m from the joint
+    inertia: float   # kg m² about the centre of gravity
+    end_mass: float  # kg at the link's end (next motor)
+
+
+@dataclass(frozen=True)
+class ScaraQuill:
+    mass: float          # kg, carried by link 2, moves along z
+    stroke: float        # m, 0 ≤ d3 ≤ stroke
+    inertia: float = 0.0  # kg m² about its own vertical axis (I₃ of physics-notes §5)
+
+
+@dataclass(frozen=True)
+class ScaraLimits:
+    theta1: tuple[float, float]  # rad
+    theta2: tuple[float, float]  # rad
+    tau1: float  # N m
+    tau2: float  # N m
+    f3: float    # N
+
+
+@dataclass(frozen=True)
+class ScaraSensors:
+    encoder_counts: int = 2**20    # per joint revolution (motor encoder × harmonic drive)
+    velocity_noise: float = 1e-3   # rad/s (joints 1–2), m/s (joint 3), standard deviation
+    d3_resolution: float = 1e-6    # m, ball-screw encoder quantum
+
+
+@dataclass(frozen=True)
+class ScaraRig:
+    name: str
+    link1: ScaraLink
+    link2: ScaraLink
+    link3: ScaraQuill
+    limits: ScaraLimits
+    sampling: Sampling
+    sensors: ScaraSensors = ScaraSensors()
+    gravity: float = 9.81  # m/s²
+    extras: Mapping[str, Any] = field(default_factory=dict, compare=False, hash=False, repr=False)
+    kind: str = "scara"
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """Measurement columns (spec §2), time excluded."""
+        return ("tau1", "tau2", "f3", "theta1", "theta2", "d3", "theta1_dot", "theta2_dot", "d3_dot")
+
+    @property
+    def input_channels(self) -> tuple[str, ...]:
+        return ("tau1", "tau2", "f3")
+
+
+Rig = Union[FlexArmRig, ScaraRig]
+
+
+# --------------------------------------------------------------------------- validation
+class _Reader:
+    """Reads typed values out of one TOML document, recording which keys were used."""
+
+    def __init__(self, doc: Mapping[str, Any], source: str | None):
+        self.doc, self.source, self.used = doc, source, set()
+
+    def fail(self, key: str, value: object, rule: str) -> RigError:
+        return RigError(key, value, rule, self.source)
+
+    def table(self, name: str, required: bool = True) -> Mapping[str, Any]:
+        t = self.doc.get(name)
+        if t is None:
+            if required:
+                raise self.fail(f"[{name}]", None, "this table is required")
+            return {}
+        if not isinstance(t, Mapping):
+            raise self.fail(name, t, "must be a table")
+        return t
+
+    def get(self, section: str, key: str, kind: str, default: Any = ..., *, rule: str = "") -> Any:
+        """Read ``section.key`` as ``kind``: 'pos', 'nonneg', 'int>=1', 'posint', 'str', 'pair', 'posvec'."""
+        full = f"{section}.{key}"
+        self.used.add(full)
+        tab = self.doc.get(section) if isinstance(self.doc.get(section), Mapping) else {}
+        if key not in tab:
+            if default is ...:
+                raise self.fail(full, None, rule or _RULES[kind])
+            return default
+        v = tab[key]
+        return _check(full, v, kind, self)
+
+
+_RULES = {
+    "pos": "must be a finite number > 0",
+    "nonneg": "must be a finite number >= 0",
+    "posint": "must be an integer >= 1",
+    "str": "must be a string",
+    "pair": "must be [min, max] with finite numbers and min <= max",
+    "posvec": "must be a non-empty list of finite numbers > 0",
+}
+
+
+def _num(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _check(key: str, v: Any, kind: str, r: _Reader) -> Any:
+    if kind == "pos":
+        if not _num(v) or v <= 0:
+            raise r.fail(key, v, _RULES[kind])
+        return float(v)
+    if kind == "nonneg":
+        if not _num(v) or v < 0:
+            raise r.fail(key, v, _RULES[kind])
+        return float(v)
+    if kind == "posint":
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise r.fail(key, v, _RULES[kind])
+        return int(v)
+    if kind == "str":
+        if not isinstance(v, str) or not v.strip():
+            raise r.fail(key, v, "must be a non-empty string")
+        return v
+    if kind == "pair":
+        if (not isinstance(v, list) or len(v) != 2 or not all(_num(e) for e in v)):
+            raise r.fail(key, v, _RULES[kind])
+        if v[0] > v[1]:
+            raise r.fail(key, v, f"min {v[0]} is greater than max {v[1]}; must be [min, max] with min <= max")
+        return (float(v[0]), float(v[1]))
+    if kind == "posvec":
+        if not isinstance(v, list) or not v or not all(_num(e) and e > 0 for e in v):
+            raise r.fail(key, v, _RULES[kind])
+        return tuple(float(e) for e in v)
+    raise AssertionError(kind)
+
+
+def _freeze(obj: Any) -> Any:
+    if isinstance(obj, Mapping):
+        return MappingProxyType({k: _freeze(v) for k, v in obj.items()})
+    if isinstance(obj, list):
+        return tuple(_freeze(v) for v in obj)
+    return obj
+
+
+def _extras(doc: Mapping[str, Any], used: set[str]) -> Mapping[str, Any]:
+    """Keys of ``doc`` that the typed model did not consume (kept for round trips)."""
+    out: dict[str, Any] = {}
+    for sec, tab in doc.items():
+        if isinstance(tab, Mapping):
+            rest = {k: v for k, v in tab.items() if f"{sec}.{k}" not in used}
+            if rest:
+                out[sec] = rest
+        elif sec not in used:
+            out[sec] = tab
+    return _freeze(out)
+
+
+def _parse_flexarm(r: _Reader) -> FlexArmRig:
+    for t in ("arm", "hub", "motor", "gauges"):
+        r.table(t)
+    arm = Beam(*(r.get("arm", k, "pos") for k in ("length", "width", "thickness", "youngs_modulus", "density")))
+    hub = Hub(r.get("hub", "inertia", "pos"))
+    tip = Tip(r.get("tip", "mass", "nonneg", 0.0), r.get("tip", "inertia", "nonneg", 0.0))
+    motor = Motor(
+        torque_constant=r.get("motor", "torque_constant", "pos"),
+        back_emf_constant=r.get("motor", "back_emf_constant", "pos"),
+        resistance=r.get("motor", "resistance", "pos"),
+        inductance=r.get("motor", "inductance", "pos"),
+        peak_torque=r.get("motor", "peak_torque", "pos"),
+        continuous_torque=r.get("motor", "continuous_torque", "pos", None),
+        friction_torque_max=r.get("motor", "friction_torque_max", "nonneg", None),
+        rotor_inertia=r.get("motor", "rotor_inertia", "pos", None),
+        model=r.get("motor", "model", "str", None),
+    )
+    if motor.continuous_torque is not None and motor.continuous_torque > motor.peak_torque:
+        raise r.fail("motor.continuous_torque", motor.continuous_torque,
+                     f"must not exceed motor.peak_torque = {motor.peak_torque}")
+    if motor.rotor_inertia is not None and motor.rotor_inertia >= hub.inertia:
+        raise r.fail("motor.rotor_inertia", motor.rotor_inertia,
+                     f"must be less than hub.inertia = {hub.inertia} (the rotor is part of the hub)")
+    positions = r.get("gauges", "positions", "posvec")
+    for k, x in enumerate(positions):
+        if x > arm.length:
+            raise r.fail(f"gauges.positions[{k}]", x, f"gauge beyond the beam: must be <= arm.length = {arm.length} m")
+    if list(positions) != sorted(set(positions)):
+        raise r.fail("gauges.positions", list(positions), "must be strictly increasing (distinct gauges, hub to tip)")
+    sensors = ArmSensors(
+        encoder_counts=r.get("sensors", "encoder_counts", "posint", 16384),
+        tach_noise=r.get("sensors", "tach_noise", "nonneg", 0.15),
+        strain_noise=r.get("sensors", "strain_noise", "nonneg", 1.5e-6),
+    )
+    modes = r.get("model", "modes", "posint", 2)
+    if modes > 10:
+        raise r.fail("model.modes", modes, "must be between 1 and 10")
+    boundary = r.get("model", "boundary", "str", "clamped-free")
+    if boundary not in BOUNDARIES:
+        raise r.fail("model.boundary", boundary, f"unknown boundary; must be one of {', '.join(map(repr, BOUNDARIES))}")
+    sampling = Sampling(r.get("sampling", "rate", "pos", 1000.0))
+    return FlexArmRig(
+        name=r.get("rig", "name", "str"), arm=arm, hub=hub, tip=tip, motor=motor,
+        gauges=Gauges(positions), sensors=sensors, model=ModelOptions(modes, boundary),
+        sampling=sampling, extras=_extras(r.doc, r.used | {"rig.kind"}),
+    )
+
+
+def _parse_link(r: _Reader, name: str) -> ScaraLink:
+    r.table(name)
+    link = ScaraLink(
+        length=r.get(name, "length", "pos"), mass=r.get(name, "mass", "nonneg"),
+        com=r.get(name, "com", "nonneg"), inertia=r.get(name, "inertia", "nonneg"),
+        end_mass=r.get(name, "end_mass", "nonneg"),
+    )
+    if link.com > link.length:
+        raise r.fail(f"{name}.com", link.com, f"centre of gravity beyond the link: must be <= {name}.length = {link.length} m")
+    return link
+
+
+def _parse_scara(r: _Reader) -> ScaraRig:
+    link1, link2 = _parse_link(r, "link1"), _parse_link(r, "link2")
+    r.table("link3")
+    link3 = ScaraQuill(r.get("link3", "mass", "pos"), r.get("link3", "stroke", "pos"),
+                       r.get("link3", "inertia", "nonneg", 0.0))
+    r.table("limits")
+    limits = ScaraLimits(
+        theta1=r.get("limits", "theta1", "pair"), theta2=r.get("limits", "theta2", "pair"),
+        tau1=r.get("limits", "tau1", "pos"), tau2=r.get("limits", "tau2", "pos"), f3=r.get("limits", "f3", "pos"),
+    )
+    gravity = r.get("environment", "gravity", "nonneg", 9.81)
+    if limits.f3 <= link3.mass * gravity:
+        raise r.fail("limits.f3", limits.f3, f"must exceed the quill's weight m3*g = {link3.mass * gravity:.3g} N, or it cannot be held up")
+    sensors = ScaraSensors(
+        encoder_counts=r.get("sensors", "encoder_counts", "posint", 2**20),
+        velocity_noise=r.get("sensors", "velocity_noise", "nonneg", 1e-3),
+        d3_resolution=r.get("sensors", "d3_resolution", "nonneg", 1e-6),
+    )
+    return ScaraRig(
+        name=r.get("rig", "name", "str"), link1=link1, link2=link2, link3=link3, limits=limits,
+        sampling=Sampling(r.get("sampling", "rate", "pos", 1000.0)), sensors=sensors, gravity=gravity,
+        extras=_extras(r.doc, r.used | {"rig.kind"}),
+    )
+
+
+def parse_rig(doc: Mapping[str, Any], source: str | None = None) -> Rig:
+    """Validate a parsed TOML document and return the typed rig.
+
+    Raises
+    ------
+    RigError
+        Naming the first offending key, its value and the rule.
+    """
+    r = _Reader(doc, source)
+    r.table("rig")
+    kind = r.get("rig", "kind", "str", rule=f"must be one of {', '.join(map(repr, KINDS))}")
+    if kind not in KINDS:
+        raise r.fail("rig.kind", kind, f"unknown kind; must be one of {', '.join(map(repr, KINDS))}")
+    return _parse_flexarm(r) if kind == "flexible_arm" else _parse_scara(r)
+
+
+def loads_rig(text: str, source: str | None = None) -> Rig:
+    """Parse rig TOML text."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise RigError("(file)", None, f"is not valid TOML: {exc}", source) from None
+    return parse_rig(doc, source)
+
+
+def builtin_rig_names() -> list[str]:
+    """Names of the rigs shipped under ``rigs/``."""
+    return sorted(p.name[:-5] for p in resources.files("rigs").iterdir() if p.name.endswith(".toml"))
+
+
+def builtin_rig_path(name: str) -> Path:
+    return Path(str(resources.files("rigs").joinpath(f"{name}.toml")))
+
+
+def load_rig(path_or_name: str | Path) -> Rig:
+    """Load a rig from a TOML path, or a built-in rig by name (``"flexarm-default"``)."""
+    p = Path(path_or_name)
+    if not p.exists():
+        if isinstance(path_or_name, str) and path_or_name in builtin_rig_names():
+            p = builtin_rig_path(path_or_name)
+        else:
+            raise RigError("(file)", str(path_or_name),
+                           f"no such file and no built-in rig of that name (built-in: {', '.join(builtin_rig_names())})")
+    return loads_rig(p.read_text(encoding="utf-8"), source=str(p))
+
+
+# --------------------------------------------------------------------------- writing
+def _section_dict(obj: Any) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for f in fields(obj):
+        v = getattr(obj, f.name)
+        if v is None:
+            continue
+        out[f.name] = list(v) if isinstance(v, tuple) else v
+    return out
+
+
+def rig_to_dict(rig: Rig) -> dict[str, Any]:
+    """The rig as a plain nested dict in file layout (extras included)."""
+    doc: dict[str, Any] = {"rig": {"name": rig.name, "kind": rig.kind}}
+    for f in fields(rig):
+        v = getattr(rig, f.name)
+        if is_dataclass(v):
+            doc[f.name] = _section_dict(v)
+    if isinstance(rig, ScaraRig) and rig.gravity != 9.81:
+        doc["environment"] = {"gravity": rig.gravity}
+
+    def thaw(o: Any) -> Any:
+        if isinstance(o, Mapping):
+            return {k: thaw(v) for k, v in o.items()}
+        if isinstance(o, tuple):
+            return [thaw(v) for v in o]
+        return o
+
+    for sec, tab in thaw(rig.extras).items():
+        if isinstance(tab, dict) and isinstance(doc.get(sec), dict):
+            doc[sec].update(tab)
+        else:
+            doc[sec] = tab
+    return doc
+
+
+def dumps_rig(rig: Rig) -> str:
+    """Canonical TOML text of a rig; ``loads_rig(dumps_rig(r)) == r``."""
+    return dumps_toml(rig_to_dict(rig))
+
+
+def rig_digest(rig: Rig) -> str:
+    """Short content hash identifying a rig version (sha256 of the canonical TOML)."""
+    return hashlib.sha256(dumps_rig(rig).encode()).hexdigest()[:16]
+
+
+def with_values(rig: Rig, updates: Mapping[str, Any]) -> Rig:
+    """A new rig with dotted keys replaced (``{"tip.mass": 0.13}``), validated again."""
+    doc = rig_to_dict(rig)
+    for dotted, value in updates.items():
+        sec, _, key = dotted.partition(".")
+        if not key:
+            raise RigError(dotted, value, "must be a dotted key 'table.key'")
+        doc.setdefault(sec, {})[key] = value
+    return parse_rig(doc)

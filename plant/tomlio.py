@@ -1,0 +1,52 @@
+"""A small TOML writer for rig files (the standard library only reads TOML).
+
+Handles what rig files hold: tables of strings, booleans, integers, floats and
+(nested) lists of those. Floats are written with ``repr`` so they round-trip
+exactly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from typing import Any, Mapping
+
+
+def _value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v, ensure_ascii=False)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_value(e) for e in v) + "]"
+    if isinstance(v, Mapping):
+        return "{" + ", ".join(f"{_key(k)} = {_value(e)}" for k, e in v.items()) + "}"
+    raise TypeError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _key(k: str) -> str:
+    return k if k and all(c.isalnum() or c in "-_" for c in k) else json.dumps(k)
+
+
+def dumps_toml(doc: Mapping[str, Any]) -> str:
+    """Serialise a two-level document (top-level scalars, then tables)."""
+    lines: list[str] = []
+    for k, v in doc.items():
+        if not isinstance(v, Mapping):
+            lines.append(f"{_key(k)} = {_value(v)}")
+    for k, v in doc.items():
+        if isinstance(v, Mapping):
+            if lines:
+                lines.append("")
+            lines.append(f"[{_key(k)}]")
+            for kk, vv in v.items():
+                lines.append(f"{_key(kk)} = {_value(vv)}")
+    return "\n".join(lines) + "\n"
