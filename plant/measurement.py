@@ -103,9 +103,10 @@ class Record:
         f = open(dest, "w", encoding="utf-8", newline="") if own else dest
         try:
             for k, v in meta.items():
-                f.write(f"# {k}: {str(v).replace(chr(10), ' ')}\n")
+                f.write(f"# {_one_line(k)}: {_one_line(v)}\n")
             f.write(",".join(names) + "\n")
-            np.savetxt(f, data, delimiter=",", fmt="%.10g")
+            # 15 digits for t keep µs resolution for absolute (epoch) times
+            np.savetxt(f, data, delimiter=",", fmt=["%.15g"] + ["%.10g"] * (len(names) - 1))
         finally:
             if own:
                 f.close()
@@ -114,6 +115,11 @@ class Record:
         buf = io.StringIO()
         self.write_csv(buf, extra_meta)
         return buf.getvalue()
+
+
+def _one_line(v: object) -> str:
+    """``v`` as text on one line (every line break ``str.splitlines`` knows becomes a space)."""
+    return " ".join(str(v).splitlines())
 
 
 # --------------------------------------------------------------------------- reading
@@ -141,7 +147,7 @@ def parse_csv(text: str, source: str | None = None) -> Record:
     MeasurementError
         With the line and column of the first problem.
     """
-    lines = text.splitlines()
+    lines = text.removeprefix("\ufeff").splitlines()  # a byte-order mark, as spreadsheets write
     meta, hi = _split_header(lines, source)
     header = [h.strip() for h in lines[hi].split(",")]
     for j, h in enumerate(header):
@@ -158,7 +164,9 @@ def parse_csv(text: str, source: str | None = None) -> Record:
     ncol = len(header)
     data = None
     try:
-        data = np.loadtxt(io.StringIO("\n".join(ln for _, ln in body)), delimiter=",", ndmin=2)
+        # comments=None: no inline comments, exactly what _slow_parse accepts
+        data = np.loadtxt(io.StringIO("\n".join(ln for _, ln in body)), delimiter=",", ndmin=2,
+                          comments=None)
         if data.shape[1] != ncol:
             data = None
     except ValueError:
@@ -168,7 +176,7 @@ def parse_csv(text: str, source: str | None = None) -> Record:
     bad = ~np.isfinite(data)
     if bad.any():
         r, c = np.argwhere(bad)[0]
-        raise MeasurementError(f"value {data[r, c]!r} is not a finite number", line=body[r][0],
+        raise MeasurementError(f"value {float(data[r, c])!r} is not a finite number", line=body[r][0],
                                column=header[c], source=source)
     cols = {h: np.ascontiguousarray(data[:, j]) for j, h in enumerate(header)}
     t = cols.pop("t")
@@ -217,6 +225,8 @@ def read_csv(path: str | Path) -> Record:
         text = p.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise MeasurementError("no such file", source=str(p)) from None
+    except OSError as exc:
+        raise MeasurementError(f"cannot be read: {exc.strerror or exc}", source=str(p)) from None
     except UnicodeDecodeError:
         raise MeasurementError("not a UTF-8 text file", source=str(p)) from None
     return parse_csv(text, source=str(p))

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field, fields, is_dataclass
 from importlib import resources
@@ -246,7 +247,9 @@ class _Reader:
         """Read ``section.key`` as ``kind``: 'pos', 'nonneg', 'int>=1', 'posint', 'str', 'pair', 'posvec'."""
         full = f"{section}.{key}"
         self.used.add(full)
-        tab = self.doc.get(section) if isinstance(self.doc.get(section), Mapping) else {}
+        tab = self.doc.get(section, {})
+        if not isinstance(tab, Mapping):
+            raise self.fail(section, tab, "must be a table")
         if key not in tab:
             if default is ...:
                 raise self.fail(full, None, rule or _RULES[kind])
@@ -266,7 +269,12 @@ _RULES = {
 
 
 def _num(v: Any) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+    if not isinstance(v, (int, float)) or isinstance(v, bool):
+        return False
+    try:
+        return math.isfinite(v)
+    except OverflowError:  # an integer beyond the float range
+        return False
 
 
 def _check(key: str, v: Any, kind: str, r: _Reader) -> Any:
@@ -310,10 +318,11 @@ def _freeze(obj: Any) -> Any:
 def _extras(doc: Mapping[str, Any], used: set[str]) -> Mapping[str, Any]:
     """Keys of ``doc`` that the typed model did not consume (kept for round trips)."""
     out: dict[str, Any] = {}
+    known = {u.partition(".")[0] for u in used}
     for sec, tab in doc.items():
         if isinstance(tab, Mapping):
             rest = {k: v for k, v in tab.items() if f"{sec}.{k}" not in used}
-            if rest:
+            if rest or sec not in known:  # an unknown table is kept even when empty
                 out[sec] = rest
         elif sec not in used:
             out[sec] = tab
@@ -426,7 +435,13 @@ def loads_rig(text: str, source: str | None = None) -> Rig:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise RigError("(file)", None, f"is not valid TOML: {exc}", source) from None
+        at = re.search(r"at line (\d+), column \d+", str(exc))
+        lines = text.splitlines()
+        if at and 1 <= int(at.group(1)) <= len(lines):
+            key, value = f"line {at.group(1)}", lines[int(at.group(1)) - 1].strip()
+        else:
+            key, value = "(file)", lines[-1].strip() if lines else ""
+        raise RigError(key, value, f"is not valid TOML: {exc}", source) from None
     return parse_rig(doc, source)
 
 
@@ -448,7 +463,11 @@ def load_rig(path_or_name: str | Path) -> Rig:
         else:
             raise RigError("(file)", str(path_or_name),
                            f"no such file and no built-in rig of that name (built-in: {', '.join(builtin_rig_names())})")
-    return loads_rig(p.read_text(encoding="utf-8"), source=str(p))
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RigError("(file)", str(p), f"cannot be read as a UTF-8 text file: {exc}") from None
+    return loads_rig(text, source=str(p))
 
 
 # --------------------------------------------------------------------------- writing
@@ -504,5 +523,8 @@ def with_values(rig: Rig, updates: Mapping[str, Any]) -> Rig:
         sec, _, key = dotted.partition(".")
         if not key:
             raise RigError(dotted, value, "must be a dotted key 'table.key'")
-        doc.setdefault(sec, {})[key] = value
+        tab = doc.setdefault(sec, {})
+        if not isinstance(tab, dict):
+            raise RigError(sec, tab, f"is not a table, so {dotted!r} cannot be set")
+        tab[key] = value
     return parse_rig(doc)

@@ -1,15 +1,20 @@
 """A small TOML writer for rig files (the standard library only reads TOML).
 
-Handles what rig files hold: tables of strings, booleans, integers, floats and
-(nested) lists of those. Floats are written with ``repr`` so they round-trip
-exactly.
+Handles what rig files hold: tables of strings, booleans, integers, floats,
+dates and times, and (nested) lists and inline tables of those — everything
+``tomllib`` can return, so extra keys survive a round trip. Floats are
+written with ``repr`` so they round-trip exactly.
 """
 
 from __future__ import annotations
 
+import datetime as _dt
 import json
 import math
+import re
 from typing import Any, Mapping
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")  # TOML 1.0 bare keys are ASCII only
 
 
 def _value(v: Any) -> str:
@@ -24,7 +29,9 @@ def _value(v: Any) -> str:
             return "inf" if v > 0 else "-inf"
         return repr(v)
     if isinstance(v, str):
-        return json.dumps(v, ensure_ascii=False)
+        return _str(v)
+    if isinstance(v, (_dt.date, _dt.time)):  # datetime is a date
+        return v.isoformat()
     if isinstance(v, (list, tuple)):
         return "[" + ", ".join(_value(e) for e in v) + "]"
     if isinstance(v, Mapping):
@@ -32,8 +39,13 @@ def _value(v: Any) -> str:
     raise TypeError(f"cannot write {type(v).__name__} to TOML")
 
 
+def _str(s: str) -> str:
+    """TOML basic string. JSON's escapes are TOML's, except that TOML also forbids a raw DEL."""
+    return json.dumps(s, ensure_ascii=False).replace("\x7f", "\\u007f")
+
+
 def _key(k: str) -> str:
-    return k if k and all(c.isalnum() or c in "-_" for c in k) else json.dumps(k)
+    return k if _BARE_KEY.fullmatch(k) else _str(k)
 
 
 def dumps_toml(doc: Mapping[str, Any]) -> str:

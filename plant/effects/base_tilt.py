@@ -5,7 +5,7 @@ has potential −g sin α (r · ê_ψ), so the arm's potential is
 V = −g sin α [m₁ cos(θ − ψ) − wᵀq sin(θ − ψ)] with m₁ = ρAL²/2 + ML and
 wᵢ = ∫ρAφᵢ + Mφᵢ(L). The generalised forces are
 Q_θ = −g sin α [m₁ sin(θ − ψ) + wᵀq cos(θ − ψ)] and
-Q_q = g sin α · w sin(θ − ψ). The rotor and hub are symmetric about the axis.
+Q_q = −g sin α · w sin(θ − ψ). The rotor and hub are symmetric about the axis.
 """
 
 from __future__ import annotations
@@ -29,7 +29,7 @@ def tilt_forces(theta: float, q: np.ndarray, w: np.ndarray, m1: float, g_sin: fl
     wq = 0.0
     for i in range(q.shape[0]):
         wq += w[i] * q[i]
-        out_q[i] = g_sin * w[i] * s
+        out_q[i] = -g_sin * w[i] * s
     return -g_sin * (m1 * s + wq * c)
 
 

@@ -137,6 +137,9 @@ def _substep(x, P, wk):
     ip, fp = P.ip, P.fp
     h = fp[F_H]
     na = x.shape[0]
+    stuck_from = -1e308
+    if fp[F_COULOMB] > 0.0 and x[ip[I_NZ] + ip[I_JF]] == 0.0:
+        stuck_from = x[ip[I_JF]]
     E1, E2 = P.E_half, P.E_full
     k1, k2, k3, k4 = wk[0], wk[1], wk[2], wk[3]
     a, b, c = wk[4], wk[5], wk[6]
@@ -164,16 +167,22 @@ def _substep(x, P, wk):
             x[i] = c[i] + h / 6.0 * (a[i] + 2.0 * b[i] + k4[i])
     else:
         _matvec(E2, x, c)
-        x[:] = c
+        for i in range(na):
+            x[i] = c[i]
     if fp[F_COULOMB] > 0.0:
         nz, jf = ip[I_NZ], ip[I_JF]
         Minv = P.Minv
-        imp = friction_impulse(x[nz + jf], Minv[jf, jf], fp[F_COULOMB], h)
+        v = x[nz + jf]
+        imp = friction_impulse(v, Minv[jf, jf], fp[F_COULOMB], h)
         if imp != 0.0:
             for i in range(nz):
                 dv = Minv[i, jf] * imp
                 x[nz + i] += dv
                 x[i] += 0.5 * h * dv
+            if imp == -v / Minv[jf, jf]:
+                x[nz + jf] = 0.0  # stuck: exactly at rest
+                if stuck_from >= -1e300:
+                    x[jf] = stuck_from  # and it did not move during the step
 
 
 @njit(cache=True)
