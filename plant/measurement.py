@@ -98,6 +98,10 @@ class Record:
         meta = dict(self.meta)
         meta.update(extra_meta or {})
         names = ["t", *self.columns]
+        for name in names:  # a name the reader would split or strip differently corrupts the file
+            if not name or name != _one_line(name).strip() or "," in name or names.count(name) > 1:
+                raise MeasurementError("cannot be written as a CSV column name (empty, padded, "
+                                       "repeated, or with a comma or a line break)", column=name)
         data = np.column_stack([self.t, *self.columns.values()])
         own = not hasattr(dest, "write")
         f = open(dest, "w", encoding="utf-8", newline="") if own else dest
@@ -105,8 +109,8 @@ class Record:
             for k, v in meta.items():
                 f.write(f"# {_one_line(k)}: {_one_line(v)}\n")
             f.write(",".join(names) + "\n")
-            # 15 digits for t keep µs resolution for absolute (epoch) times
-            np.savetxt(f, data, delimiter=",", fmt=["%.15g"] + ["%.10g"] * (len(names) - 1))
+            # 16 digits for t: sub-µs resolution even for absolute (epoch, ~1.7e9 s) times
+            np.savetxt(f, data, delimiter=",", fmt=["%.16g"] + ["%.10g"] * (len(names) - 1))
         finally:
             if own:
                 f.close()
