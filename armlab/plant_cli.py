@@ -48,7 +48,7 @@ def run_modes(args: argparse.Namespace) -> int:
     rig = load_rig(args.rig)
     if rig.kind != "flexible_arm":
         raise InputError(f"rig {rig.name!r} is a {rig.kind}; 'armlab modes' needs a flexible_arm rig")
-    n = args.modes or rig.model.modes
+    n = rig.model.modes if args.modes is None else args.modes
     if not 1 <= n <= 10:
         raise InputError(f"--modes = {n}: must be between 1 and 10")
     m = arm_model(rig, modes=n)
@@ -82,6 +82,7 @@ def run_modes(args: argparse.Namespace) -> int:
 def run_simulate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from plant.errors import InputError
     from plant.excitation import NAMES, excitation, input_from_csv
     from plant.rig import load_rig
     from plant.simulate import simulate, truth_for
@@ -99,6 +100,9 @@ def run_simulate(args: argparse.Namespace) -> int:
     if args.out == "-":
         rec.write_csv(sys.stdout)
     else:
-        rec.write_csv(args.out)
+        try:
+            rec.write_csv(args.out)
+        except OSError as exc:
+            raise InputError(f"--out {args.out}: cannot write: {exc.strerror or exc}") from None
         print(f"wrote {rec.n} samples to {args.out}", file=sys.stderr)
     return 0
