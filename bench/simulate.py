@@ -85,9 +85,10 @@ def run_baseline(rig, U: np.ndarray, h: float) -> tuple[np.ndarray, int]:
     """θ(t_k) (n,) from python-control on the same equations and hold; also the RHS call count.
 
     The held command jumps at every t_k, and an adaptive solver stepping
-    across such jumps is neither accurate nor fast (one call over the whole
-    span with DOP853 at rtol 1e-10 needs ~500 RHS evaluations per sample and
-    still misses by ~3e-6 rad). So the baseline does what a correct ZOH
+    across such jumps is neither accurate nor fast (tried on 2 s: one call
+    over the whole span, DOP853 at rtol 1e-10, U[floor(t/h)] in the update
+    function, took ~500 RHS evaluations per sample and 60 s, and still missed
+    the per-interval solution by 3e-6 rad). So the baseline does what a correct ZOH
     simulation with python-control does: one ``input_output_response`` per
     sample interval [t_k, t_{k+1}], on which the input — U[k] at both ends —
     is constant, starting from the previous interval's final state.
