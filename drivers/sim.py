@@ -1,0 +1,85 @@
+"""``sim``: the physics core's plant as a driver.
+
+Wraps :class:`plant.simulate.Stepper`: ``read()`` returns the spec's sensor
+models applied to the true outputs (encoder quantisation, tachometer and
+strain noise, spec §1 ``[sensors]``), ``write(u)`` holds u for one rig period
+and advances the plant by exactly that period. Physics time therefore moves
+one period per loop cycle, whatever the wall clock does: a late cycle delays
+the data, it does not change the experiment.
+
+Optional injected effects (spec §3, the CLI form ``"id:param=value"``) make
+the simulated rig differ from its nominal model, for demos and teaching::
+
+    {"effects": ["hub_coulomb_friction:torque=0.05"], "seed": 1}
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydantic import Field
+
+from drivers.base import Command, Driver, DriverError, DriverOptions, Health, Measurement, n_outputs
+from plant.rig import Rig
+
+
+class SimOptions(DriverOptions):
+    seed: int | None = Field(None, ge=0, description="noise seed (None: a fresh one each run)")
+    noise: bool = Field(True, description="apply the spec's sensor models (quantisation, white noise)")
+    effects: list[str] = Field(default_factory=list, max_length=16,
+                               description="hidden effects, e.g. 'hub_coulomb_friction:torque=0.05'")
+
+
+class SimDriver(Driver):
+    """The simulated rig (flexible arm or SCARA) in real time."""
+
+    Options = SimOptions
+    summary = "simulated rig: the physics core's plant with the spec's sensor models and optional effects"
+
+    def __init__(self, rig: Rig, options: SimOptions | None = None):
+        super().__init__(rig, options)
+        self._m = Measurement(np.zeros(n_outputs(rig)))
+        self._stepper = None
+        self._arm = rig.kind == "flexible_arm"
+        self._writes = 0
+
+    @classmethod
+    def check(cls, rig: Rig, options: SimOptions) -> None:
+        from plant.simulate import truth_for
+
+        truth_for(rig, options.effects)  # InputError naming the effect and parameter
+
+    def _open(self) -> None:
+        from plant.simulate import Stepper
+
+        self._stepper = Stepper(self.rig, self.options.effects, rng=np.random.default_rng(self.options.seed),
+                                noise=self.options.noise)
+        # compile/warm the kernels before the first real cycle
+        self._stepper.measure()
+
+    def _close(self) -> None:
+        self._stepper = None
+
+    @property
+    def stepper(self):
+        """The plant (for tests and the 3D view's true state); None when closed."""
+        return self._stepper
+
+    def read(self) -> Measurement:
+        s = self._stepper
+        if s is None:
+            raise DriverError("sim driver: read() before open()")
+        np.copyto(self._m.y, s.measure())
+        self._m.t = s.t
+        return self._m
+
+    def write(self, command: Command) -> None:
+        s = self._stepper
+        if s is None:
+            raise DriverError("sim driver: write() before open()")
+        s.apply(float(command.u[0]) if self._arm else command.u)
+        self._writes += 1
+
+    def health(self) -> Health:
+        if self._stepper is None:
+            return Health(False, "closed")
+        return Health(True, "open", counters={"cycles": self._writes, "t": self._stepper.t})

@@ -1,0 +1,137 @@
+"""The device emulator and the canopen driver's acyclic side: CiA 402 enable, SDO-configured
+PDOs, fault injection, the ``armlab emulate-can`` command."""
+
+from __future__ import annotations
+
+import threading
+import time
+import tomllib
+
+import numpy as np
+import pytest
+
+from drivers import canopen_map as cm
+from drivers.base import Command
+from drivers.canopen import CanopenDriver
+from drivers.emulator import CanEmulator
+from drivers.registry import make_driver
+from plant.rig import load_rig
+
+ARM = load_rig("flexarm-default")
+
+
+def test_amplifier_is_enabled_in_cyclic_synchronous_torque(channel):
+    drv = make_driver("canopen", ARM, {"channel": channel, "emulator": {}, "response_timeout_ms": 50})
+    with drv:
+        emu = drv.emulator
+        assert emu.device_state("amplifier") == "operation enabled"
+        amp = next(d for d in emu._devices if d.map.name == "amplifier")
+        assert amp.raw(0x6060) == cm.MODE_CYCLIC_SYNC_TORQUE and amp.raw(0x6076) == 1096
+        drv.read()
+        drv.write(Command(np.array([0.3])))
+        drv.read()
+        assert emu.commands[-1][1:] == ("torque", pytest.approx(0.3, abs=0.0006))
+        assert cm.statusword_state(int(drv.aux("amplifier.statusword"))) == "operation enabled"
+    # close: zero torque applied, then the amplifier is shut down
+    assert emu.commands[-1][1:] == ("torque", 0.0)
+    assert emu.device_state("amplifier") == "ready to switch on"
+
+
+def test_disabled_amplifier_produces_no_torque(channel):
+    """Torque commands to an amplifier that was never enabled (controlword 0) move nothing."""
+    import can
+
+    emu = CanEmulator(ARM, {"interface": "virtual", "channel": channel}, noise=False).start()
+    bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        bus.send(can.Message(arbitration_id=0, data=cm.nmt_frame(cm.NMT_START), is_extended_id=False))
+        rpdo = bytearray(4)
+        cm.load_map(None, "flexible_arm").node("amplifier").rpdos[0].encode([0, 2.0], rpdo)
+        for _ in range(50):
+            bus.send(can.Message(arbitration_id=0x201, data=rpdo, is_extended_id=False))
+            bus.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
+        deadline = time.monotonic() + 5
+        while emu.syncs < 50 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert emu.syncs == 50 and emu.commands[-1][1:] == ("torque", pytest.approx(2.0, abs=0.001))
+        assert emu.device_state("amplifier") == "switch on disabled"
+        assert emu.stepper.true_outputs()[0] == 0.0
+    finally:
+        bus.shutdown()
+        emu.stop()
+
+
+def test_pdo_layout_follows_the_mapping_written_by_sdo(tmp_path, channel):
+    """A user map with the DAQ channels in another order: the driver writes that mapping to the
+    device, the device sends in that order, the measurement is still right."""
+    doc = tomllib.loads(cm.default_map_path().read_text())
+    ents = doc["flexible_arm"]["nodes"]["daq"]["tpdo"][0]["entries"]
+    doc["flexible_arm"]["nodes"]["daq"]["tpdo"][0]["entries"] = ents[::-1]
+    from plant.tomlio import dumps_toml
+
+    user_map = tmp_path / "my_map.toml"
+    user_map.write_text(dumps_toml(doc))
+    drv = make_driver("canopen", ARM, {"channel": channel, "map_file": str(user_map), "response_timeout_ms": 50,
+                                       "emulator": {"noise": False}})
+    sim = make_driver("sim", ARM, {"noise": False})
+    with drv, sim:
+        daq = next(d for d in drv.emulator._devices if d.map.name == "daq")
+        assert [e.signal for e in daq.tpdos[0][0].entries] == ["theta_dot", "eps3", "eps2", "eps1"]
+        for _ in range(100):
+            a, b = sim.read().y.copy(), drv.read().y
+            u = Command(np.array([0.4]))
+            sim.write(u)
+            drv.write(u)
+        assert np.abs(a - b)[1:].max() < 0.003 and abs(b[1]) > 0.1
+
+
+def test_silent_node_makes_measurements_stale(channel):
+    drv = make_driver("canopen", ARM, {"channel": channel, "emulator": {}, "response_timeout_ms": 20})
+    with drv:
+        assert drv.read().fresh
+        drv.emulator.silence()
+        m = drv.read()
+        assert not m.fresh
+        h = drv.health()
+        assert h.state == "stale" and "amplifier" in h.detail and "daq" in h.detail
+        drv.emulator.silence(False)
+        for _ in range(3):
+            m = drv.read()
+        assert m.fresh and drv.health().ok
+
+
+def test_amplifier_fault_is_reported(channel):
+    drv = make_driver("canopen", ARM, {"channel": channel, "emulator": {}, "response_timeout_ms": 50})
+    with drv:
+        drv.emulator.inject_fault("amplifier")
+        m = drv.read()
+        assert m.fault is not None and "amplifier" in m.fault and drv.health().state == "fault"
+
+
+def test_no_device_on_the_bus_fails_to_open_with_a_message(channel):
+    drv = CanopenDriver(ARM, CanopenDriver.Options(channel=channel, sdo_timeout_s=0.05))
+    with pytest.raises(Exception, match="SDO write 0x6060"):
+        drv.open()
+    assert not drv.is_open
+
+
+def test_emulate_can_command_serves_a_driver(channel):
+    """``armlab emulate-can`` on a bus (here the virtual one, in a thread) answers the driver."""
+    from armlab.cli import main
+
+    t = threading.Thread(target=main, args=(["emulate-can", "--rig", "flexarm-default", "--interface", "virtual",
+                                             "--channel", channel, "--duration", "1.5", "--seed", "1"],))
+    t.start()
+    try:
+        drv = make_driver("canopen", ARM, {"channel": channel, "response_timeout_ms": 50, "sdo_timeout_s": 0.1})
+        for _ in range(30):   # until the command has its devices on the bus
+            try:
+                drv.open()
+                break
+            except Exception:
+                time.sleep(0.05)
+        with drv:
+            fresh = sum(drv.read().fresh for _ in range(50))
+        assert fresh == 50
+    finally:
+        t.join(5)
