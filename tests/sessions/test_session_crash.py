@@ -1,0 +1,95 @@
+"""Crash safety: a process recording at 1 kHz is killed with SIGKILL; what it wrote survives.
+
+The child (``crash_child.py``) runs a paced 1 kHz loop of a simulated arm into
+a Recorder. After ~2.5 s of ticks it gets SIGKILL. Reopened, the session is
+unfinished until start-up marks it ``crashed``; every chunk decodes and
+passes its checksum; the stored ticks are the first M the child produced,
+with no hole, the same physics values as a re-run of the same seed, and
+M is at most one second short of what the child had appended.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from drivers import telemetry
+from plant.rig import load_rig
+from plant.simulate import Stepper
+from sessions.store import SessionStore
+
+HERE = Path(__file__).parent
+RIG = load_rig("flexarm-default")
+NAMES = telemetry.names(RIG.kind)
+COL = telemetry.index(RIG.kind)
+KILL_AFTER_TICKS = 2500
+
+
+def expected_physics(n: int, seed: int) -> np.ndarray:
+    """torque, theta, theta_dot, eps1..3 of the first n ticks, recomputed as the child did."""
+    sys.path.insert(0, str(HERE))
+    from crash_child import inputs
+
+    U = inputs(RIG, seed)
+    s = Stepper(RIG, rng=np.random.default_rng(seed))
+    out = np.empty((n, 6))
+    for k in range(n):
+        y = s.measure()
+        out[k, 0], out[k, 1:] = U[k], y
+        s.apply(U[k])
+    return out
+
+
+@pytest.mark.timeout(120)
+def test_sigkill_while_recording_loses_at_most_a_second(backend, tmp_path):
+    url, data_dir = backend
+    seed = 7
+    progress = tmp_path / "progress"
+    np.zeros(1, np.int64).tofile(progress)
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]))
+    child = subprocess.Popen([sys.executable, str(HERE / "crash_child.py"), url or "", str(data_dir),
+                              str(progress), str(seed)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             env=env, text=True)
+    try:
+        sid = child.stdout.readline().strip()
+        assert len(sid) == 32, f"child did not start: {child.stderr.read() if child.poll() is not None else ''}"
+        ticks = np.memmap(progress, dtype=np.int64, mode="r", shape=(1,))
+        while ticks[0] < KILL_AFTER_TICKS:
+            assert child.poll() is None, child.stderr.read()
+            time.sleep(0.01)
+        os.kill(child.pid, signal.SIGKILL)
+        child.wait(30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert child.returncode == -signal.SIGKILL
+    appended = int(ticks[0])          # ticks the child had handed to the recorder when it died
+
+    store = SessionStore.from_url(url, data_dir)
+    try:
+        assert store.get_session(sid)["end_reason"] is None
+        assert store.mark_unfinished_crashed() == [sid]
+        s = store.get_session(sid)
+        assert s["end_reason"] == "crashed" and s["ended_at"] is not None
+        counts = store.verify(sid)            # every chunk decodes, checksums match, time increases
+        names, X = store.read_samples(sid)
+        assert names == NAMES and counts["samples"] == len(X)
+        m = len(X)
+        print(f"appended {appended}, stored {m}, lost {appended - m}")
+        assert appended - m <= int(RIG.sampling.rate), f"lost {appended - m} ticks, more than one second"
+        assert m >= KILL_AFTER_TICKS - int(RIG.sampling.rate)
+        assert s["gaps"] == []                               # nothing was dropped on the way
+        assert np.array_equal(X[:, COL["cycle"]], np.arange(m))  # the first m ticks, no hole
+        assert np.all(np.diff(X[:, COL["t"]]) > 0)
+        got = X[:, [COL[c] for c in ("torque", "theta", "theta_dot", "eps1", "eps2", "eps3")]]
+        assert np.array_equal(got, expected_physics(m, seed))  # the very values the child measured
+    finally:
+        store.close()

@@ -1,0 +1,191 @@
+"""The recorder on both backends: exact samples, chunking, back-pressure as gaps, storage errors."""
+
+from __future__ import annotations
+
+import threading
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from drivers import telemetry
+from sessions.live import recording_factory
+from sessions.recorder import Recorder
+from sessiondata import ARM, live_meta, ticks
+
+NAMES = telemetry.names("flexible_arm")
+CYCLE = NAMES.index("cycle")
+
+
+def cycles_of(store, sid) -> np.ndarray:
+    return store.read_samples(sid)[1][:, CYCLE].astype(int)
+
+
+@pytest.mark.parametrize("block", [1, 7, 100, 333])
+def test_every_tick_arrives_exactly(store, block):
+    X = ticks("flexible_arm", 1.0)
+    sid = store.create_session(live_meta())
+    rec = Recorder(store, sid, NAMES, max_queue_chunks=1000).start()
+    rec.event(0.25, "setpoint", {"theta": 0.3})
+    for i in range(0, len(X), block):
+        rec.append(X[i:i + block])
+    rec.event(0.75, "gains", {"K": [1, 2]})
+    rec.close("stopped")
+    s = store.get_session(sid)
+    assert s["end_reason"] == "stopped" and s["ended_at"] is not None
+    assert s["channels"] == NAMES and s["rate_hz"] == 1000.0 and s["gaps"] == []
+    assert np.array_equal(store.read_samples(sid)[1], X, equal_nan=True)
+    assert store.verify(sid) == {"chunks": 10, "samples": 1000}   # 100 ms chunks at 1 kHz
+    st = rec.stats
+    assert (st.appended, st.written, st.dropped, st.gaps, st.queued_chunks) == (1000, 1000, 0, 0, 0)
+    assert [e["kind"] for e in store.events(sid)] == ["setpoint", "gains"]
+
+
+def test_one_row_at_a_time_and_flush_by_time(store):
+    X = ticks("flexible_arm", 0.05)
+    sid = store.create_session(live_meta())
+    rec = Recorder(store, sid, NAMES, flush_seconds=0.0, max_queue_chunks=1000).start()   # each append is due
+    for row in X:
+        rec.append(row)
+    rec.close("stopped")
+    assert store.verify(sid) == {"chunks": len(X), "samples": len(X)}
+    assert np.array_equal(store.read_samples(sid)[1], X, equal_nan=True)
+
+
+class SlowStore:
+    """The real store behind a gate: writes wait until the test opens it (storage falling behind)."""
+
+    def __init__(self, store):
+        self._store, self.gate = store, threading.Event()
+
+    def write_batch(self, *a, **kw):
+        self.gate.wait()
+        return self._store.write_batch(*a, **kw)
+
+    def __getattr__(self, name):
+        return getattr(self._store, name)
+
+
+@pytest.mark.timeout(60)   # a deadlock guard: append must return while the writer is stuck
+def test_storage_falling_behind_drops_chunks_as_recorded_gaps(store):
+    X = ticks("flexible_arm", 2.0)
+    slow = SlowStore(store)
+    sid = store.create_session(live_meta())
+    rec = Recorder(slow, sid, NAMES, max_queue_chunks=3).start()
+    for i in range(0, 1000, 50):          # 1 s while the writer is stuck: 3 chunks fit, 7 are dropped
+        rec.append(X[i:i + 50])
+    mid = rec.stats
+    assert mid.dropped == 700 and mid.written == 0 and mid.queued_chunks == 3
+    slow.gate.set()                        # storage recovers
+    for i in range(1000, 2000, 50):
+        rec.append(X[i:i + 50])
+    rec.close("stopped")
+    st = rec.stats
+    assert st.appended == 2000 and st.written + st.dropped == 2000 and st.dropped >= 700
+    kept = cycles_of(store, sid)
+    assert len(kept) == st.written
+    s = store.get_session(sid)
+    lost = set()
+    for g in s["gaps"]:
+        assert g["reason"] == "overflow"
+        assert g["samples_lost"] == g["cycle_to"] - g["cycle_from"] + 1
+        assert g["t_from"] == X[g["cycle_from"], 0] and g["t_to"] == X[g["cycle_to"], 0]
+        lost |= set(range(g["cycle_from"], g["cycle_to"] + 1))
+    assert s["samples_lost"] == st.dropped
+    assert lost.isdisjoint(kept) and lost | set(kept.tolist()) == set(range(2000))   # every tick accounted for
+    assert set(range(300, 1000)) <= lost                  # the stuck second, chunks 4..10
+    assert np.array_equal(store.read_samples(sid)[1], X[kept], equal_nan=True)
+
+
+def test_cycles_missing_upstream_become_source_gaps(store):
+    X = ticks("flexible_arm", 0.5)
+    sid = store.create_session(live_meta())
+    rec = Recorder(store, sid, NAMES).start()
+    rec.append(X[:100])
+    rec.append(X[130:200])            # the ring overran: 30 ticks never reached the recorder
+    rec.append(np.vstack([X[200:210], X[215:300]]))   # and 5 inside one block
+    rec.close("stopped")
+    gaps = store.get_session(sid)["gaps"]
+    assert [(g["cycle_from"], g["cycle_to"], g["samples_lost"], g["reason"]) for g in gaps] == \
+        [(100, 129, 30, "source"), (210, 214, 5, "source")]
+    assert gaps[0]["t_from"] == pytest.approx(X[99, 0] + 1e-3) and gaps[0]["t_to"] == pytest.approx(X[130, 0] - 1e-3)
+    assert rec.stats.missing_upstream == 35 and rec.stats.dropped == 0
+
+
+class FailingStore:
+    """The real store, but the first ``n`` writes fail (a database restart, a full disk)."""
+
+    def __init__(self, store, n):
+        self._store, self.left = store, n
+
+    def write_batch(self, *a, **kw):
+        if self.left > 0:
+            self.left -= 1
+            raise OSError("disk full")
+        return self._store.write_batch(*a, **kw)
+
+    def __getattr__(self, name):
+        return getattr(self._store, name)
+
+
+def test_storage_errors_never_reach_the_caller_and_are_recorded(store, monkeypatch):
+    import sessions.recorder as recorder_mod
+
+    monkeypatch.setattr(recorder_mod, "_RETRIES", (0.0, 0.0))
+    X = ticks("flexible_arm", 0.3)
+    sid = store.create_session(live_meta())
+    failing = FailingStore(store, 3)      # one batch fails all three attempts
+    rec = Recorder(failing, sid, NAMES).start()
+    rec.append(X[:100])                   # this chunk is lost
+    import time
+    while failing.left:                   # wait for the writer to burn the failures (no timing asserted)
+        time.sleep(0.005)
+    rec.append(X[100:])
+    rec.close("stopped")
+    st = rec.stats
+    assert st.write_errors == 3 and st.dropped == 100 and st.written == 200
+    g = store.get_session(sid)["gaps"]
+    assert len(g) == 1 and g[0]["reason"] == "storage-error: OSError" and g[0]["samples_lost"] == 100
+    assert (g[0]["cycle_from"], g[0]["cycle_to"]) == (0, 99)
+    assert np.array_equal(store.read_samples(sid)[1], X[100:], equal_nan=True)
+
+
+def test_bad_use_is_refused(store):
+    sid = store.create_session(live_meta())
+    with pytest.raises(ValueError, match="start with 't'"):
+        Recorder(store, sid, ["cycle", "t"])
+    rec = Recorder(store, sid, NAMES).start()
+    with pytest.raises(ValueError, match="shape"):
+        rec.append(np.zeros((3, 4)))
+    rec.close("stopped")
+    rec.close("again")                    # idempotent
+    assert store.get_session(sid)["end_reason"] == "stopped"
+    with pytest.raises(RuntimeError, match="closed"):
+        rec.append(np.zeros((1, len(NAMES))))
+
+
+class FakeController:
+    def gains(self):
+        return {"K": np.array([[1.0, 2.0]])}
+
+
+def test_live_consumer_records_an_experiment(store):
+    exp = SimpleNamespace(id="abc123", rig_name=ARM.name, rig=ARM, driver="sim", driver_options={"seed": 3},
+                          controller_name="lqr", controller=FakeController(), user=SimpleNamespace(role="operator"),
+                          started_at="2026-05-06T07:08:09+00:00", channels=NAMES, rate_hz=1000.0, session_id=None)
+    consumer = recording_factory(store, software_version="9.9")(exp)
+    assert exp.session_id == consumer.session_id
+    X = ticks("flexible_arm", 0.5)
+    for i in range(0, 500, 20):           # as the server's pump: a block every 20 ms of ticks
+        consumer.on_rows(X[i:i + 20], i, 0)
+        if i == 200:
+            consumer.on_event(X[i, 0], "setpoint", {"theta": 0.5})
+    consumer.on_end("estop", "button")
+    consumer.join(30)
+    s = store.get_session(exp.session_id)
+    assert s["end_reason"] == "estop" and s["rig"] == ARM.name and s["rig_kind"] == "flexible_arm"
+    assert s["controller"] == "lqr" and s["gains"] == {"K": [[1.0, 2.0]]} and s["user"] == "operator"
+    assert s["software_version"] == "9.9" and s["meta"]["experiment"] == "abc123"
+    assert s["started_at"] == "2026-05-06T07:08:09+00:00" and s["rig_digest"]
+    assert np.array_equal(store.read_samples(exp.session_id)[1], X, equal_nan=True)
+    assert [e["kind"] for e in store.events(exp.session_id)] == ["setpoint", "end-detail"]
