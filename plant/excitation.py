@@ -62,14 +62,17 @@ def excitation(rig: Rig, name: str, duration: float, amplitude: float | None = N
                seed: int = 0, **shape_kw) -> np.ndarray:
     """Command sequence for a named excitation (see module docstring).
 
-    ``amplitude`` in N m for the arm (default 0.1 × peak torque, 0.3 × for
-    ``pulses``), in N m on joints 1–2 (default 2 % of the limits) for the SCARA.
+    ``amplitude`` in N m for the arm (default: 1 % of the peak torque for a
+    chirp — the undamped nominal arm resonates hard —, 5 % for steps and
+    PRBS, 30 % for rest-to-rest pulses), in N m on joints 1–2 (default 2 % of
+    the limits) for the SCARA.
     """
     n = n_samples(rig, duration)
     rng = np.random.default_rng(seed)
     w = _shape(name, n, rig.sampling.rate, rng, **shape_kw)
     if isinstance(rig, FlexArmRig):
-        a = amplitude if amplitude is not None else (0.3 if name == "pulses" else 0.1) * rig.motor.peak_torque
+        frac = {"pulses": 0.3, "chirp": 0.01}.get(name, 0.05)
+        a = amplitude if amplitude is not None else frac * rig.motor.peak_torque
         return a * w
     a1 = amplitude if amplitude is not None else 0.02 * rig.limits.tau1
     a2 = a1 * rig.limits.tau2 / rig.limits.tau1

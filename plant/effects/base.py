@@ -49,6 +49,7 @@ class ArmTruth:
     compliance: float = 0.0              # N m/rad, rotor–clamp spring (0 = rigid)
     backlash: float = 0.0                # rad, dead-band width between rotor and hub
     nonlinear: bool = True               # keep the nonlinear terms of (1.7)–(1.8)
+    foreshortening: bool = True          # with them the stiffening G (consistent 2nd order); False: N only, as the seed
 
 
 @dataclass(frozen=True)

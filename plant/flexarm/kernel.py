@@ -293,7 +293,7 @@ def build_arm_plant(rig: FlexArmRig, truth: ArmTruth | None = None, h: float | N
     drive = truth.compliance > 0.0 or truth.backlash > 0.0
     J_m = rig.motor.rotor_inertia_or_default(rig.hub.inertia) if drive else 0.0
     m = arm_model(rig, modes=rig.model.modes + truth.extra_modes, extra_tip_mass=truth.payload,
-                  hub_inertia=rig.hub.inertia - J_m, geometric=True)
+                  hub_inertia=rig.hub.inertia - J_m, geometric=truth.foreshortening)
     N = m.n_modes
     nz = N + 1 + (1 if drive else 0)
     rotor = N + 1 if drive else -1

@@ -25,6 +25,7 @@ and is tested against ``derivatives`` here.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from numba import njit
@@ -119,7 +120,7 @@ def nondimensional(rig: FlexArmRig, tip_mass: float | None = None) -> tuple[floa
 def arm_model(rig: FlexArmRig, modes: int | None = None, boundary: str | None = None,
               extra_tip_mass: float = 0.0, hub_inertia: float | None = None,
               geometric: bool = True) -> ArmModel:
-    """Build the modal model of a rig.
+    """Build the modal model of a rig (cached: rigs and models are immutable).
 
     Parameters
     ----------
@@ -132,6 +133,12 @@ def arm_model(rig: FlexArmRig, modes: int | None = None, boundary: str | None = 
     """
     n = rig.model.modes if modes is None else modes
     bnd = rig.model.boundary if boundary is None else boundary
+    return _arm_model(rig, n, bnd, float(extra_tip_mass), hub_inertia, geometric)
+
+
+@lru_cache(maxsize=256)
+def _arm_model(rig: FlexArmRig, n: int, bnd: str, extra_tip_mass: float, hub_inertia: float | None,
+               geometric: bool) -> ArmModel:
     L, rho_a, ei = rig.arm.length, rig.arm.rho_a, rig.arm.ei
     M = rig.tip.mass + extra_tip_mass
     Jp = rig.tip.inertia

@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.optimize import brentq
@@ -195,9 +196,14 @@ def _null_vector(beta: float, root: End, tip: End) -> np.ndarray:
     return vt[-1]
 
 
+@lru_cache(maxsize=16)
 def _gauss(n: int = 160) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss–Legendre nodes and weights on [0, 1] (cached: the arrays are never written)."""
     x, w = np.polynomial.legendre.leggauss(n)
-    return 0.5 * (x + 1.0), 0.5 * w
+    x, w = 0.5 * (x + 1.0), 0.5 * w
+    x.setflags(write=False)
+    w.setflags(write=False)
+    return x, w
 
 
 def beam_modes(root: End, tip: End, n: int, length: float, rotating_frame: bool, boundary: str) -> ModeSet:

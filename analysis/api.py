@@ -1,0 +1,238 @@
+"""``analyze(rig, record)``: the analysis contract of spec §3, as a Python API.
+
+The server and ``armlab analyze`` call this. The result's ``to_json()`` is the
+contract's JSON object (``rig``, ``baseline``, ``candidates``, ``verdict``,
+``final``) plus documented extra keys (``model``, ``effects``, ``ladder``,
+``residuals``, ``failures``, ``evaluations``, ``elapsed_s``); ``series()`` gives
+the curves the dashboard plots (measured, model, residuals, spectra).
+
+Error metric. "Baseline" and "final" fit per channel are those of the
+k-step-ahead prediction (k = ``horizon_s``), MATLAB ``compare(data, sys, k)``:
+a free run of a hub that is a double integrator drifts without bound for any
+model error, so its fit says little; it is reported too (``free_run``).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from analysis import discover
+from analysis.arm import ArmFamily, Nominal, TERMS
+from analysis.data import AnalysisInputError, Data, prepare
+from analysis.discover import Engine, error_reduction
+from analysis.residuals import channel_metrics, correlations, failure_windows, spectrum
+from analysis.scara import ScaraFamily, torque_residual
+from analysis.signatures import SIGNATURES
+from analysis.signatures.base import window_torque
+from plant.effects import Effect, get_effect
+from plant.measurement import Record
+from plant.rig import FlexArmRig, Rig
+
+Progress = Callable[[float, str], None]
+
+
+@dataclass
+class AnalysisResult:
+    rig: Rig
+    data: Data
+    family: object
+    discovery: discover.Discovery
+    structure: list[dict]
+    elapsed_s: float
+    context: object
+    extra: dict = field(default_factory=dict)
+
+    # ----------------------------------------------------------------- contract
+    def _channels(self, ev) -> dict:
+        fam, d = self.family, self.data
+        s = slice(fam.burn, None)
+        return channel_metrics(d.Y[s], ev.pred[s], d.outputs)
+
+    def _free_channels(self, ev) -> dict:
+        fam, d = self.family, self.data
+        s = slice(fam.burn, None)
+        return channel_metrics(d.Y[s], fam.free_run(ev)[s], d.outputs)
+
+    def _fit_percent(self, ev) -> float:
+        """One number per model: the mean fit % over the output channels."""
+        ch = self._channels(ev)
+        return float(np.mean([v["fit_percent"] for v in ch.values()]))
+
+    def _candidate(self, f: discover.Fit, base_ev) -> dict:
+        disc = self.discovery
+        sig = f.sig
+        edef = get_effect(sig.id, self.rig.kind)
+        sigma = _param_sigma(f, self.context)
+        er = error_reduction(base_ev.cost, f.cost)
+        info = {"params": f.params, "sigma": sigma, "vector": f.vector, "vector_sigma": f.vector_sigma,
+                "cost_before": base_ev.cost, "cost_after": f.cost, "error_reduction": er,
+                "fit_before": self._fit_percent(base_ev), "fit_after": self._fit_percent(f.evaluation)}
+        try:
+            text = sig.explain(info, sig.evidence(self.context), self.context)
+        except Exception as exc:  # an explanation must never sink the analysis
+            text = f"{edef.physics}. (Explanation unavailable: {exc}.)"
+        return {"effect": sig.id, "params": _jsonable(f.params), "uncertainty": _jsonable(sigma),
+                "error_reduction": round(er, 4), "significant": bool(disc.significant_alone.get(sig.id, False)),
+                "cost": round(f.cost, 6), "fitted": "full" if f.full else "one Gauss–Newton step",
+                "physics": edef.physics, "explanation": text}
+
+    def to_json(self) -> dict:
+        disc = self.discovery
+        base = disc.baseline
+        out = {
+            "rig": self.rig.name,
+            "baseline": {"channels": self._channels(base), "free_run": self._free_channels(base),
+                         "cost": round(base.cost, 6)},
+            "candidates": [self._candidate(f, base) for f in disc.candidates],
+            "verdict": [f.sig.id for f in disc.verdict],
+            "final": {"channels": self._channels(disc.final), "free_run": self._free_channels(disc.final),
+                      "cost": round(disc.final.cost, 6)},
+        }
+        out["effects"] = [{"effect": f.sig.id, "params": _jsonable(f.params),
+                           "uncertainty": _jsonable(_param_sigma(f, self.context))} for f in disc.verdict]
+        out["ladder"] = [{"step": name, "cost": round(ev.cost, 6), "fit_percent": round(self._fit_percent(ev), 3)}
+                         for name, ev in disc.ladder]
+        fam = self.family
+        out["model"] = {
+            "kind": self.rig.kind,
+            "metric": f"{fam.horizon}-step-ahead prediction ({fam.horizon * self.data.h:g} s), "
+                      "normalised by each channel's noise",
+            "horizon_s": fam.horizon * self.data.h,
+            "noise_std": dict(zip(self.data.outputs, map(float, self.data.sigma))),
+            "noise_floor_cost": round(disc.noise_floor, 6),
+            "structure": self.structure,
+        }
+        if isinstance(self.rig, FlexArmRig):
+            out["model"]["nominal"] = fam.nominal.describe(self.rig.model.modes)
+        out["residuals"] = self.residuals(disc.final)["summary"]
+        out["failures"] = {"baseline": self.failures(base), "final": self.failures(disc.final)}
+        out["evaluations"] = disc.evaluations
+        out["elapsed_s"] = round(self.elapsed_s, 3)
+        return out
+
+    # ----------------------------------------------------------------- for plots
+    def residuals(self, ev) -> dict:
+        fam, d = self.family, self.data
+        s = slice(fam.burn, None)
+        return correlations(ev.innov[s], d.U[s], d.outputs, d.inputs)
+
+    def failures(self, ev) -> list[dict]:
+        fam, d = self.family, self.data
+        s = slice(fam.burn, None)
+        err = (d.Y[s] - ev.pred[s]) / d.scale
+        band = d.sigma / d.scale
+        return failure_windows(d.t[s], err, np.maximum(band, 1e-3), d.outputs, fam.horizon * d.h, d.h)
+
+    def series(self, ev=None, max_points: int = 4000) -> dict:
+        """Decimated curves for the dashboard: measured, model (k-step), free run, residual spectra."""
+        ev = ev or self.discovery.final
+        fam, d = self.family, self.data
+        step = max(1, d.n // max_points)
+        sl = slice(None, None, step)
+        base = self.discovery.baseline
+        return {
+            "t": d.t[sl].tolist(),
+            "channels": list(d.outputs),
+            "measured": {c: d.Y[sl, j].tolist() for j, c in enumerate(d.outputs)},
+            "baseline": {c: base.pred[sl, j].tolist() for j, c in enumerate(d.outputs)},
+            "model": {c: ev.pred[sl, j].tolist() for j, c in enumerate(d.outputs)},
+            "spectrum": spectrum(d.Y[fam.burn:] - ev.pred[fam.burn:], d.h, d.outputs),
+            "correlations": self.residuals(ev),
+        }
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, (np.floating, float)):
+        return float(v)
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    return v
+
+
+def _param_sigma(f: discover.Fit, ctx) -> dict:
+    """Standard deviations in the effect's own parameters, by propagating the vector's."""
+    if f.vector_sigma is None:
+        return {}
+    out: dict = {}
+    base = f.sig.to_params(f.vector, ctx)
+    for name, val in base.items():
+        if isinstance(val, (list, tuple)):
+            out[name] = [float(s) for s in f.vector_sigma]
+            continue
+        # numerical propagation through to_params (handles 1/k, hypot, …)
+        dv = np.zeros_like(f.vector)
+        var = 0.0
+        for j in range(f.vector.size):
+            h = max(1e-6 * abs(f.vector[j]), 1e-12)
+            dv[:] = 0
+            dv[j] = h
+            d = (f.sig.to_params(f.vector + dv, ctx)[name] - val) / h
+            var += (d * f.vector_sigma[j]) ** 2
+        out[name] = float(np.sqrt(var))
+    return out
+
+
+STRUCTURES = ("consistent", "linear", "softening")
+
+
+def _choose_structure(rig: FlexArmRig, data: Data, progress: Progress) -> tuple[ArmFamily, list[dict]]:
+    """Evaluate the nominal model in each numerical structure; keep the best (not a physical effect)."""
+    bases = [rig.model.boundary] + [b for b in ("pinned-free", "clamped-free") if b != rig.model.boundary]
+    fams, rows = [], []
+    for b in bases:
+        for terms in STRUCTURES:
+            fam = ArmFamily(rig, data, Nominal(b, terms))
+            ev = fam.evaluate([])
+            fams.append((ev.cost, fam))
+            rows.append({"boundary": b, "terms": terms, "description": TERMS[terms], "cost": round(ev.cost, 6)})
+    progress(0.1, "chose the nominal model's structure")
+    i = int(np.argmin([c for c, _ in fams]))
+    for j, r in enumerate(rows):
+        r["chosen"] = j == i
+    return fams[i][1], rows
+
+
+def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers: int = 2) -> AnalysisResult:
+    """Compare the rig's model with a record and find the missing effects (spec §3).
+
+    Raises
+    ------
+    AnalysisInputError
+        A rig/record mismatch, a record too short or too quiet, non-uniform time.
+    """
+    progress = progress or (lambda f, m: None)
+    t0 = time.perf_counter()
+    progress(0.0, "checking the record")
+    data = prepare(rig, record)
+    if isinstance(rig, FlexArmRig):
+        family, structure = _choose_structure(rig, data, progress)
+        windows = window_torque
+    else:
+        family, structure = ScaraFamily(rig, data), []
+        windows = torque_residual
+    engine = Engine(family, progress, workers=workers)
+    try:
+        disc = discover.run(family, engine, windows)
+        ctx = discover.make_context(family, disc.baseline, windows)
+    finally:
+        engine.close()
+    progress(1.0, "done")
+    return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx)
+
+
+def simulate_choice(result: AnalysisResult, effects: list[Effect]) -> dict:
+    """Re-run the model with a chosen set of effects (the dashboard's switches): curves and fit."""
+    ev = result.family.evaluate(list(effects))
+    return {"cost": ev.cost, "channels": result._channels(ev), "fit_percent": result._fit_percent(ev),
+            "series": result.series(ev)}
+
+
+__all__ = ["AnalysisInputError", "AnalysisResult", "analyze", "simulate_choice", "SIGNATURES"]

@@ -1,0 +1,194 @@
+"""The flexible arm as seen by the analysis: a model family over one record.
+
+A *model* is the rig plus a list of effects (the plant's truth description);
+``ArmFamily.evaluate`` runs the plant kernel with a Kalman filter over the
+record and returns the k-step prediction error. Model-structure choices that
+are numerical, not physical — which mode basis, whether the consistent
+second-order terms are kept — are the family's ``Nominal``; the discovery
+picks the one that fits the record best before it looks for missing physics,
+so that the truncation of an assumed-modes basis is never blamed on a
+physical effect (physics-notes §1: the clamped-free basis with 2 modes puts
+the second hub-free mode at 25.72 Hz, the pinned-hub basis at the exact
+25.145 Hz).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from functools import lru_cache
+
+import numpy as np
+
+from analysis.data import Data
+from analysis.predictor import arm_filter_predict, arm_free_run, arm_linear_system, kalman_gain, with_slot
+from plant.effects import Effect, apply_effects
+from plant.effects.base import ArmTruth
+from plant.effects.sensor_delay import delay_rows
+from plant.flexarm import kernel as ak
+from plant.flexarm.strain import strain_inverse
+from plant.rig import FlexArmRig, ModelOptions
+
+HORIZON_S = 0.2  # prediction window: ~2 periods of the first hub-free mode
+BURN_S = 0.3     # filter start-up, not scored
+
+
+TERMS = {
+    "consistent": "nonlinear (1.7)–(1.8) with foreshortening (consistent second order)",
+    "softening": "nonlinear with centrifugal softening only (as the seed)",
+    "linear": "linear (1.9)",
+}
+
+
+@dataclass(frozen=True)
+class Nominal:
+    """Numerical structure of the nominal model (not a physical effect).
+
+    boundary : mode basis, "pinned-free" or "clamped-free"
+    terms : "consistent", "softening" or "linear" (``TERMS``)
+    """
+
+    boundary: str = "pinned-free"
+    terms: str = "consistent"
+
+    def describe(self, modes: int) -> str:
+        basis = ("pinned-hub (exact hub-free modes)" if self.boundary == "pinned-free"
+                 else "clamped-free (hub-locked modes)")
+        return f"{modes} {basis} modes, {TERMS[self.terms]}"
+
+    def truth(self) -> ArmTruth:
+        return ArmTruth(nonlinear=self.terms != "linear", foreshortening=self.terms == "consistent")
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """One model run over the record.
+
+    cost : mean squared normalised k-step error over scored samples and channels
+    cost_channels : (n_y,) the same per channel
+    cost_halves : (2,) first and second half of the scored samples
+    residual : (m,) normalised errors, flattened (for least squares)
+    pred : (n, n_y) piecewise k-step predictions
+    innov : (n, n_y) one-step innovations
+    """
+
+    cost: float
+    cost_channels: np.ndarray
+    cost_halves: np.ndarray
+    residual: np.ndarray
+    pred: np.ndarray
+    innov: np.ndarray
+    states: np.ndarray
+    truth: ArmTruth
+
+
+def _q(v: float) -> float:
+    """v rounded to 1/10 decade (0 stays 0): the grid of the gain cache."""
+    return 0.0 if v <= 0 else float(10 ** (round(10 * np.log10(v)) / 10))
+
+
+@lru_cache(maxsize=256)
+def _plant(rig: FlexArmRig, truth: ArmTruth) -> ak.ArmPlant:
+    return ak.build_arm_plant(rig, truth)
+
+
+class ArmFamily:
+    """Models of one flexible-arm record (see module docstring)."""
+
+    kind = "flexible_arm"
+
+    def __init__(self, rig: FlexArmRig, data: Data, nominal: Nominal = Nominal(),
+                 horizon_s: float = HORIZON_S, burn_s: float = BURN_S):
+        self.rig_file = rig
+        self.nominal = nominal
+        self.rig = replace(rig, model=ModelOptions(rig.model.modes, nominal.boundary))
+        self.data = data
+        self.horizon = max(10, int(round(horizon_s / data.h)))
+        self.burn = min(int(round(burn_s / data.h)), data.n // 4)
+        self.U = np.ascontiguousarray(data.U[:, 0])
+        self.Y = np.ascontiguousarray(data.Y)
+        # the filter's torque disturbance: a few % of the torque actually used
+        self.sigma_tau = 0.05 * max(float(np.std(self.U)), 0.01 * rig.motor.peak_torque)
+        scored = data.n - self.burn
+        self.half = self.burn + scored // 2
+        self._gains: dict = {}
+
+    def with_nominal(self, nominal: Nominal) -> "ArmFamily":
+        return ArmFamily(self.rig_file, self.data, nominal,
+                         horizon_s=self.horizon * self.data.h, burn_s=self.burn * self.data.h)
+
+    # ----------------------------------------------------------------- models
+    def truth(self, effects: list[Effect]) -> ArmTruth:
+        return apply_effects(self.rig, effects, self.nominal.truth())
+
+    def plant(self, truth: ArmTruth) -> ak.ArmPlant:
+        return _plant(self.rig, replace(truth, sensor_delay=0.0))
+
+    def _inputs(self, truth: ArmTruth) -> np.ndarray:
+        if truth.sensor_delay <= 0.0:
+            return self.U
+        # a pure delay of every measured channel is, for prediction, a delay of the input
+        out = np.empty((self.U.shape[0], 1))
+        delay_rows(self.U[:, None], truth.sensor_delay / self.data.h, out)
+        return out[:, 0].copy()
+
+    def initial_state(self, plant: ak.ArmPlant, U: np.ndarray) -> np.ndarray:
+        y = self.Y[0]
+        q = strain_inverse(plant.model.C_eps).pinv @ y[2:] if plant.model.C_eps.shape[0] >= plant.model.n_modes \
+            else np.zeros(plant.model.n_modes)
+        x0 = plant.initial_state(theta=y[0], theta_dot=y[1], q=q)
+        i_tau, i_u = int(plant.params.ip[ak.I_TAU]), int(plant.params.ip[ak.I_U])
+        x0[i_tau] = U[0]
+        x0[i_u] = U[0]
+        return x0
+
+    def gain(self, plant: ak.ArmPlant) -> np.ndarray:
+        """Steady-state filter gain of the plant's linear part (cached on a coarse grid).
+
+        The filter only supplies each window's starting state, so a gain from a
+        nearby model is as good; parameters that do not touch the linear part
+        (friction, offsets, delay, clip level, tilt) do not change it.
+        """
+        t = plant.truth
+        key = replace(t, coulomb=0.0, gauge_offsets=(), sensor_delay=0.0, torque_limit=None,
+                      tilt_angle=0.0, tilt_azimuth=0.0, backlash=1.0 if t.backlash > 0 else 0.0,
+                      payload=_q(t.payload), viscous=_q(t.viscous), damping_ratio=_q(t.damping_ratio),
+                      amp_time_constant=_q(t.amp_time_constant), compliance=_q(t.compliance))
+        K = self._gains.get(key)
+        if K is None:
+            lin = plant
+            if t.backlash > 0.0:
+                # the dead band has no linear part: take the gain of the engaged mesh
+                lin = self.plant(replace(t, backlash=0.0, compliance=float(plant.params.fp[ak.F_KB])))
+            A, _, C, G = arm_linear_system(lin)
+            K = with_slot(kalman_gain(A, C, G, self.data.sigma, self.sigma_tau), lin.n_aug,
+                          int(lin.params.ip[ak.I_U]))
+            if K.shape[0] != plant.n_aug:  # backlash: same layout as the compliant drive
+                raise AssertionError("gain layout mismatch")
+            self._gains[key] = K
+        return K
+
+    def evaluate(self, effects: list[Effect] | ArmTruth) -> Evaluation:
+        truth = effects if isinstance(effects, ArmTruth) else self.truth(effects)
+        plant = self.plant(truth)
+        U = self._inputs(truth)
+        K = self.gain(plant)
+        n, ny = self.Y.shape
+        pred = np.empty((n, ny))
+        innov = np.empty((n, ny))
+        states = np.empty((n, plant.n_aug))
+        arm_filter_predict(plant.params, K, self.initial_state(plant, U), U, self.Y, self.horizon, self.burn,
+                           pred, innov, states)
+        r = (self.Y[self.burn:] - pred[self.burn:]) / self.data.scale
+        r2 = r * r
+        ch = r2.mean(axis=0)
+        k = self.half - self.burn
+        halves = np.array([r2[:k].mean(), r2[k:].mean()])
+        return Evaluation(float(ch.mean()), ch, halves, r.ravel(), pred, innov, states, truth)
+
+    def free_run(self, ev: Evaluation) -> np.ndarray:
+        """Open-loop simulation from the filtered state at the end of the burn-in (drifts: shown, not scored)."""
+        plant = self.plant(ev.truth)
+        U = self._inputs(ev.truth)
+        out = np.array(ev.pred, copy=True)
+        arm_free_run(plant.params, ev.states[self.burn].copy(), U, self.burn, out)
+        return out

@@ -1,0 +1,366 @@
+"""Discovery: which library effects does the record need, and with what parameters?
+
+1. Structure. The numerical choices of the nominal model (mode basis,
+   nonlinear terms) are picked by fit first (``ArmFamily`` docstring).
+2. Screening. Every effect of the library is tried *alone* on top of the
+   current model: one Gauss–Newton step from "absent" (smooth effects:
+   p + 1 runs) or its start grid (dead bands, clip levels, mode counts).
+3. Fitting. The leaders are fitted fully (bounded least squares on the
+   normalised k-step errors, or a bounded scalar search for non-smooth ones).
+4. Forward selection. The best candidate is added if it removes a
+   significant part of the error: at least ``MIN_GAIN`` of the current cost,
+   at least ``MIN_HALF_GAIN`` in *each half* of the record (a spurious
+   effect that fits a transient in one half does not help the other), and
+   only while the current error is clearly above the noise floor. Then
+   screening starts again on top of the new model.
+5. Backward check and a joint refit of everything selected.
+
+An evaluation is one filter-and-predict pass over the record (a few tens of
+ms for 20 s at 1 kHz); evaluations are cached and run two at a time (the
+compiled kernels release the GIL).
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import least_squares, minimize_scalar
+
+from analysis.signatures import SIGNATURES
+from analysis.signatures.base import Context, Signature
+from plant.effects import Effect
+
+MIN_GAIN = 0.15        # of the current cost
+MIN_HALF_GAIN = 0.05   # in each half of the record
+NOISE_MARGIN = 1.6     # the current cost must exceed this × the noise floor
+FULL_FITS_FIRST = 4    # leaders fitted fully in the first round
+FULL_FITS_LATER = 2
+
+Progress = Callable[[float, str], None]
+
+
+@dataclass
+class Fit:
+    """One effect fitted on top of a base model."""
+
+    sig: Signature
+    vector: np.ndarray
+    cost: float
+    halves: np.ndarray
+    evaluation: object
+    vector_sigma: np.ndarray | None = None
+    full: bool = False
+    params: dict = field(default_factory=dict)
+
+    @property
+    def effect(self) -> Effect:
+        return Effect(self.sig.id, self.params)
+
+
+def _key(effects: list[Effect]) -> tuple:
+    def norm(v):
+        if isinstance(v, (list, tuple)):
+            return tuple(round(float(x), 12) for x in v)
+        return round(float(v), 12)
+    return tuple(sorted((e.id, tuple(sorted((k, norm(v)) for k, v in e.params.items()))) for e in effects))
+
+
+class Engine:
+    """Runs the evaluations of one analysis (cache, threads, progress)."""
+
+    def __init__(self, family, progress: Progress | None = None, workers: int = 2):
+        self.family = family
+        self.progress = progress or (lambda f, m: None)
+        self.pool = ThreadPoolExecutor(max_workers=workers)
+        self.cache: dict[tuple, object] = {}
+        self.evaluations = 0
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=False)
+
+    def evaluate(self, effects: list[Effect]):
+        k = _key(effects)
+        ev = self.cache.get(k)
+        if ev is None:
+            ev = self.family.evaluate(list(effects))
+            self.cache[k] = ev
+            self.evaluations += 1
+        return ev
+
+    def evaluate_many(self, sets: list[list[Effect]]) -> list:
+        return list(self.pool.map(self.evaluate, sets))
+
+
+# --------------------------------------------------------------------------- fitting one effect
+def _effects(base: list[Effect], sig: Signature, v: np.ndarray, ctx: Context) -> list[Effect]:
+    return [*base, Effect(sig.id, sig.to_params(np.asarray(v, float), ctx))]
+
+
+def _clip(sig: Signature, v: np.ndarray, ctx: Context) -> np.ndarray:
+    lo, hi = sig.bounds(ctx)
+    return np.clip(v, lo, hi)
+
+
+def screen(engine: Engine, base: list[Effect], sig: Signature, ctx: Context, r0: np.ndarray) -> Fit:
+    """A cheap first estimate of one effect on top of ``base``."""
+    if not sig.smooth:
+        grid = [_clip(sig, g, ctx) for g in sig.grid(ctx)]
+        evs = engine.evaluate_many([_effects(base, sig, g, ctx) for g in grid])
+        i = int(np.argmin([e.cost for e in evs]))
+        return Fit(sig, grid[i], evs[i].cost, evs[i].cost_halves, evs[i])
+    probe = sig.probe(ctx)
+    p = probe.size
+    vs = []
+    for j in range(p):
+        v = np.zeros(p)
+        v[j] = probe[j]
+        vs.append(_clip(sig, v, ctx))
+    evs = engine.evaluate_many([_effects(base, sig, v, ctx) for v in vs])
+    J = np.column_stack([(e.residual - r0) / max(v[j], 1e-300) for j, (e, v) in enumerate(zip(evs, vs))])
+    step, *_ = np.linalg.lstsq(J, -r0, rcond=None)
+    v1 = _clip(sig, step, ctx)
+    ev = engine.evaluate(_effects(base, sig, v1, ctx))
+    # keep the better of the probe and the Gauss–Newton step (the error is not always linear)
+    cands = [(ev.cost, v1, ev)] + [(e.cost, v, e) for e, v in zip(evs, vs)]
+    c, v, e = min(cands, key=lambda t: t[0])
+    return Fit(sig, v, c, e.cost_halves, e)
+
+
+def _jacobian(engine, base, sig, ctx, v, r) -> np.ndarray:
+    probe = np.abs(sig.probe(ctx))
+    lo, hi = sig.bounds(ctx)
+    cols, sets, steps = [], [], []
+    for j in range(v.size):
+        hstep = max(0.05 * abs(v[j]), 0.05 * probe[j], 1e-12)
+        w = v.copy()
+        w[j] = v[j] + hstep if v[j] + hstep <= hi[j] else v[j] - hstep
+        sets.append(_effects(base, sig, w, ctx))
+        steps.append(w[j] - v[j])
+    for e, s in zip(engine.evaluate_many(sets), steps):
+        cols.append((e.residual - r) / s)
+    return np.column_stack(cols)
+
+
+def _tau(residual: np.ndarray, n_channels: int) -> float:
+    """Integrated autocorrelation time of the residual (samples), to count independent errors."""
+    r = residual.reshape(-1, n_channels)
+    taus = []
+    for c in range(n_channels):
+        x = r[:, c] - r[:, c].mean()
+        v = x @ x
+        if v <= 0:
+            continue
+        f = np.fft.rfft(x, 2 * len(x))
+        acf = np.fft.irfft(f * np.conj(f))[: len(x)] / v
+        cut = np.argmax(acf < 0) if np.any(acf < 0) else len(acf)
+        taus.append(max(1.0, 1.0 + 2.0 * acf[1:cut].sum()))
+    return float(np.median(taus)) if taus else 1.0
+
+
+def _secant(engine, base, sig, ctx, fit: Fit, r0: np.ndarray, max_iter: int = 4):
+    """Secant Gauss–Newton on a scalar parameter, reusing the screening's runs."""
+    lo, hi = sig.bounds(ctx)
+    pts = [(0.0, r0)]
+    probe = float(np.clip(sig.probe(ctx)[0], lo[0], hi[0]))
+    pts.append((probe, engine.evaluate(_effects(base, sig, np.array([probe]), ctx)).residual))
+    v = float(fit.vector[0])
+    r = fit.evaluation.residual
+    if all(abs(v - p[0]) > 1e-15 for p in pts):
+        pts.append((v, r))
+    J = None
+    for _ in range(max_iter):
+        # the two points closest to v give the local slope
+        near = sorted(pts, key=lambda p: abs(p[0] - v))
+        (va, ra), (vb, rb) = near[0], near[1]
+        if va == vb:
+            break
+        J = (ra - rb) / (va - vb)
+        jj = float(J @ J)
+        if jj <= 0:
+            break
+        step = -float(J @ ra) / jj
+        v_new = float(np.clip(va + step, lo[0], hi[0]))
+        if abs(v_new - va) <= 0.005 * max(abs(va), abs(probe)):
+            break
+        r_new = engine.evaluate(_effects(base, sig, np.array([v_new]), ctx)).residual
+        pts.append((v_new, r_new))
+        v = v_new
+    best_v, best_r = min(pts, key=lambda p: float(p[1] @ p[1]))
+    return np.array([best_v]), J
+
+
+def refine(engine: Engine, base: list[Effect], fit: Fit, ctx: Context, r0: np.ndarray | None = None) -> Fit:
+    """Fit one effect fully, starting from its screening estimate."""
+    sig = fit.sig
+    lo, hi = sig.bounds(ctx)
+    J = None
+    if sig.vector == ("count",):
+        v = fit.vector
+    elif not sig.smooth:
+        f = lambda x: engine.evaluate(_effects(base, sig, np.array([x]), ctx)).cost  # noqa: E731
+        grid = sorted(float(g[0]) for g in sig.grid(ctx))
+        x0 = float(fit.vector[0])
+        i = int(np.argmin([abs(g - x0) for g in grid]))
+        a = grid[i - 1] if i > 0 else lo[0]
+        b = grid[i + 1] if i + 1 < len(grid) else hi[0]
+        res = minimize_scalar(f, bounds=(max(a, lo[0]), min(b, hi[0])), method="bounded",
+                              options={"xatol": 0.02 * max(abs(x0), 1e-9), "maxiter": 6})
+        v = np.array([res.x]) if res.fun <= fit.cost else fit.vector
+    elif sig.probe(ctx).size == 1 and r0 is not None:
+        v, J = _secant(engine, base, sig, ctx, fit, r0)
+        J = None if J is None else J[:, None]
+    else:
+        scale = np.maximum(np.abs(sig.probe(ctx)), 1e-12)
+
+        def fun(x):
+            return engine.evaluate(_effects(base, sig, x, ctx)).residual
+
+        def jac(x):
+            return _jacobian(engine, base, sig, ctx, np.asarray(x, float), fun(x))
+
+        x0 = np.clip(fit.vector, lo, hi)
+        span = hi - lo
+        x0 = np.minimum(np.maximum(x0, lo + 1e-9 * span), hi - 1e-9 * span)
+        sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale=scale, method="trf",
+                            max_nfev=4, xtol=1e-3, ftol=1e-3)
+        v, J = sol.x, sol.jac
+    ev = engine.evaluate(_effects(base, sig, v, ctx))
+    if ev.cost > fit.cost:
+        v, ev = fit.vector, fit.evaluation
+    out = Fit(sig, np.asarray(v, float), ev.cost, ev.cost_halves, ev, full=True)
+    if sig.vector != ("count",):
+        try:
+            if J is None:
+                J = _jacobian(engine, base, sig, ctx, out.vector, ev.residual)
+            ny = len(engine.family.data.outputs)
+            s2 = float(np.mean(ev.residual**2)) * _tau(ev.residual, ny)
+            cov = s2 * np.linalg.pinv(J.T @ J)
+            out.vector_sigma = np.sqrt(np.maximum(np.diag(cov), 0.0))
+        except (np.linalg.LinAlgError, ValueError):
+            out.vector_sigma = None
+    return out
+
+
+def finalize(fit: Fit, ctx: Context) -> Fit:
+    fit.params = fit.sig.to_params(fit.vector, ctx)
+    return fit
+
+
+def significant(cur, new, noise_floor: float) -> bool:
+    """Is ``new`` a significant improvement over ``cur`` (module docstring, step 4)?"""
+    if cur.cost <= NOISE_MARGIN * noise_floor:
+        return False
+    gain = (cur.cost - new.cost) / cur.cost
+    half = (cur.cost_halves - new.cost_halves) / np.maximum(cur.cost_halves, 1e-300)
+    return bool(gain >= MIN_GAIN and np.min(half) >= MIN_HALF_GAIN)
+
+
+def error_reduction(base_cost: float, cost: float) -> float:
+    """Fraction of the baseline's RMS normalised error removed (0..1)."""
+    return float(min(1.0, max(0.0, 1.0 - math.sqrt(max(cost, 0.0) / base_cost)))) if base_cost > 0 else 0.0
+
+
+# --------------------------------------------------------------------------- the search
+@dataclass
+class Discovery:
+    baseline: object                 # Evaluation of the nominal model
+    candidates: list[Fit]            # each effect alone on the nominal model, best first
+    significant_alone: dict[str, bool]
+    verdict: list[Fit]               # in the order added (final, jointly refitted values)
+    ladder: list[tuple[str, object]]  # ("nominal", ev), (id, ev) …
+    final: object
+    noise_floor: float
+    evaluations: int
+
+
+def make_context(family, nominal_ev, windows_fn) -> Context:
+    return Context(rig=family.rig, data=family.data, family=family, nominal=nominal_ev,
+                   windows=windows_fn(family, nominal_ev) if windows_fn else {})
+
+
+def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature] | None = None) -> Discovery:
+    sigs = [s for s in (signatures or SIGNATURES).values() if family.kind in s.kinds]
+    data = family.data
+    noise_floor = float(np.mean((data.sigma / data.scale) ** 2))
+    prog = engine.progress
+
+    base_ev = engine.evaluate([])
+    ctx = make_context(family, base_ev, windows_fn)
+    prog(0.15, f"screening {len(sigs)} effects")
+    first = _screen_round(engine, [], sigs, ctx, base_ev, FULL_FITS_FIRST, 0.15, 0.6)
+    alone = {f.sig.id: significant(base_ev, f.evaluation, noise_floor) for f in first}
+
+    selected: list[Fit] = []
+    ladder = [("nominal", base_ev)]
+    cur = base_ev
+    best = first[0] if first else None
+    remaining = [s for s in sigs]
+    rnd = 1
+    while best is not None and significant(cur, best.evaluation, noise_floor):
+        selected.append(best)
+        remaining = [s for s in remaining if s.id != best.sig.id]
+        selected = _joint_refit(engine, selected, ctx)
+        cur = engine.evaluate([f.effect for f in selected])
+        ladder.append((best.sig.id, cur))
+        prog(min(0.6 + 0.1 * rnd, 0.9), f"added {best.sig.id}; looking for more")
+        if not remaining or len(selected) >= 4:
+            break
+        ctx_r = make_context(family, cur, windows_fn)
+        fits = _screen_round(engine, [f.effect for f in selected], remaining, ctx_r, cur, FULL_FITS_LATER, None, None)
+        best = fits[0] if fits else None
+        rnd += 1
+    selected = _backward(engine, selected, ctx, noise_floor)
+    final = engine.evaluate([f.effect for f in selected]) if selected else base_ev
+    if len(ladder) - 1 != len(selected):
+        ladder = [("nominal", base_ev)]
+        acc: list[Effect] = []
+        for f in selected:
+            acc.append(f.effect)
+            ladder.append((f.sig.id, engine.evaluate(list(acc))))
+    return Discovery(base_ev, first, alone, selected, ladder, final, noise_floor, engine.evaluations)
+
+
+def _screen_round(engine, base, sigs, ctx, cur, n_full, p0, p1) -> list[Fit]:
+    fits = [finalize(screen(engine, base, s, ctx, cur.residual), ctx) for s in sigs]
+    fits.sort(key=lambda f: f.cost)
+    out = []
+    for i, f in enumerate(fits):
+        if i < n_full:
+            f = finalize(refine(engine, base, f, ctx, cur.residual), ctx)
+            if p0 is not None:
+                engine.progress(p0 + (p1 - p0) * (i + 1) / n_full, f"fitted {f.sig.id}")
+        out.append(f)
+    out.sort(key=lambda f: f.cost)
+    return out
+
+
+def _joint_refit(engine, selected: list[Fit], ctx) -> list[Fit]:
+    """Refit each selected effect with the others held, once round (coordinate descent)."""
+    if len(selected) < 2:
+        return selected
+    out = list(selected)
+    for i, f in enumerate(out):
+        others = [g.effect for j, g in enumerate(out) if j != i]
+        ev = engine.evaluate([*others, f.effect])
+        cur = Fit(f.sig, f.vector, ev.cost, ev.cost_halves, ev, f.vector_sigma, f.full, f.params)
+        out[i] = finalize(refine(engine, others, cur, ctx, engine.evaluate(others).residual), ctx)
+    return out
+
+
+def _backward(engine, selected: list[Fit], ctx, noise_floor) -> list[Fit]:
+    """Drop any selected effect the others make redundant."""
+    changed = True
+    while changed and len(selected) > 1:
+        changed = False
+        full = engine.evaluate([f.effect for f in selected])
+        for i, f in enumerate(selected):
+            without = engine.evaluate([g.effect for j, g in enumerate(selected) if j != i])
+            if not significant(without, full, noise_floor):
+                selected = [g for j, g in enumerate(selected) if j != i]
+                changed = True
+                break
+    return selected

@@ -1,0 +1,149 @@
+"""Prediction-error machinery: a steady-state Kalman filter on a candidate model and
+piecewise k-step-ahead predictions restarted from the filtered state.
+
+Why not only a free run: the hub is a double integrator, so a free run driven
+by the measured torque drifts away from the measurement for any small
+error — in closed loop the controller hides the drift in the data but not in
+the model. A k-step prediction (MATLAB ``compare(data, sys, k)``) starts every
+window from the filter's estimate x̂(s|s) and runs the model open loop over k
+samples; its error measures what the model gets wrong over that horizon, and
+a missing effect (friction, delay, damping …) accumulates inside each window.
+
+Both rig kinds share this module. The flexible arm's model is the plant
+kernel ``plant.flexarm.kernel`` (the very code the simulator and the
+simulated driver run); the SCARA's is ``plant.scara.kernel``, whose state is
+measured directly, so its windows start from the measured state.
+
+Notation: y (n, n_y) measured outputs, u (n, n_u) commanded inputs, K (n_x,
+n_y) the filter gain (filtered form, x̂(k|k) = x̂(k|k−1) + K(y − ŷ)).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from scipy.linalg import solve_discrete_are
+
+from plant.flexarm import kernel as ak
+from plant.scara.kernel import step as scara_step
+
+# --------------------------------------------------------------------------- arm kernels
+
+
+@njit(cache=True, nogil=True)
+def arm_filter_predict(P, K, x0, U, Y, horizon, burn, pred, innov, xlog):
+    """Run the filter and the piecewise predictor over a record.
+
+    pred[s] = ŷ(s | s0) with s0 the start of the window containing s (windows
+    of ``horizon`` samples from ``burn`` on); innov[s] = y(s) − ŷ(s|s−1).
+    ``xlog`` (n, n_x) receives the filtered states. Before ``burn`` the
+    prediction equals the filtered output (no error counted there).
+    """
+    n, ny = Y.shape
+    x = x0.copy()
+    xp = x0.copy()
+    wk = np.zeros((8, max(x.shape[0], 2 * P.ip[0] + 2 * P.ip[1])))
+    wk2 = np.zeros_like(wk)
+    yh = np.zeros(ny)
+    for s in range(n):
+        ak.outputs(x, P, yh)
+        for c in range(ny):
+            innov[s, c] = Y[s, c] - yh[c]
+        for i in range(x.shape[0]):
+            acc = 0.0
+            for c in range(ny):
+                acc += K[i, c] * innov[s, c]
+            x[i] += acc
+        xlog[s, :] = x
+        if s < burn:
+            xp[:] = x
+        elif (s - burn) % horizon == 0:
+            xp[:] = x
+        ak.outputs(xp, P, pred[s])
+        ak.advance(x, U[s], P, wk)
+        ak.advance(xp, U[s], P, wk2)
+
+
+@njit(cache=True, nogil=True)
+def arm_free_run(P, x0, U, start, pred):
+    """Open-loop simulation from x0 at sample ``start`` driven by U; pred[s] for s ≥ start."""
+    n = U.shape[0]
+    x = x0.copy()
+    wk = np.zeros((8, max(x.shape[0], 2 * P.ip[0] + 2 * P.ip[1])))
+    for s in range(start, n):
+        ak.outputs(x, P, pred[s])
+        ak.advance(x, U[s], P, wk)
+
+
+def arm_linear_system(plant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Discrete (A, B, C, G) of a built arm plant's linear part, the held-command slot removed.
+
+    A, B for one sample (sub-steps composed); C maps the state to y = [θ, θ̇, ε];
+    G (n_x,) is how a torque disturbance at the driven joint enters over one sample.
+    """
+    P = plant.params
+    nsub = int(P.ip[ak.I_NSUB])
+    E = np.linalg.matrix_power(P.E_full, nsub)
+    iu = int(P.ip[ak.I_U])
+    keep = [i for i in range(plant.n_aug) if i != iu]
+    A = E[np.ix_(keep, keep)]
+    B = E[keep, iu]
+    nz, N = int(P.ip[ak.I_NZ]), int(P.ip[ak.I_N])
+    jm = int(P.ip[ak.I_JMEAS])
+    ny = 2 + P.C_eps.shape[0]
+    C = np.zeros((ny, plant.n_aug))
+    C[0, jm] = 1.0
+    C[1, nz + jm] = 1.0
+    C[2:, 1:1 + N] = P.C_eps
+    C = C[:, keep]
+    # a torque disturbance acts where the motor does, bypassing any amplifier lag
+    jact = int(P.ip[ak.I_JACT])
+    Gc = np.zeros(plant.n_aug)
+    Gc[nz:2 * nz] = P.Minv[:, jact]
+    h = plant.h
+    G = (E @ Gc)[keep] * h
+    return A, B, C, G
+
+
+def kalman_gain(A: np.ndarray, C: np.ndarray, G: np.ndarray, sigma_y: np.ndarray,
+                sigma_tau: float, sigma_x: np.ndarray | None = None) -> np.ndarray:
+    """Steady-state filtered-form gain K = P Cᵀ(CPCᵀ + R)⁻¹ (P a priori, DARE).
+
+    Process noise: a white torque disturbance of std ``sigma_tau`` (N m) entering
+    through G, plus optional white noise ``sigma_x`` on every state; R = diag(σ_y²).
+    """
+    Q = sigma_tau**2 * np.outer(G, G)
+    if sigma_x is not None:
+        Q = Q + np.diag(sigma_x**2)
+    Q = Q + 1e-18 * np.eye(A.shape[0])
+    R = np.diag(np.maximum(sigma_y, 1e-12) ** 2)
+    Pm = solve_discrete_are(A.T, C.T, Q, R)
+    S = C @ Pm @ C.T + R
+    return np.linalg.solve(S, C @ Pm).T
+
+
+def with_slot(K: np.ndarray, n_aug: int, slot: int) -> np.ndarray:
+    """Re-insert a zero row for the held-command slot of the augmented state."""
+    out = np.zeros((n_aug, K.shape[1]))
+    keep = [i for i in range(n_aug) if i != slot]
+    out[keep] = K
+    return out
+
+
+# --------------------------------------------------------------------------- SCARA kernels
+@njit(cache=True, nogil=True)
+def scara_predict(params, Y, U, h, nsub, horizon, burn, pred):
+    """Piecewise k-step predictions of the SCARA from the measured state.
+
+    The SCARA measures its full state (joint positions and rates), so each
+    window starts at the measured state; pred[s] for s < burn is the measurement.
+    """
+    n = Y.shape[0]
+    x = np.zeros(6)
+    xn = np.zeros(6)
+    for s in range(n):
+        if s < burn or (s - burn) % horizon == 0:
+            x[:] = Y[s, :6]
+        pred[s, :] = x
+        scara_step(params, x, U[s], h, nsub, xn)
+        x[:] = xn
