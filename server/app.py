@@ -1,0 +1,158 @@
+"""The FastAPI application: :func:`create_app` builds it from one :class:`Settings`.
+
+Lifespan, opened in this order and closed in the mirror order::
+
+    session store (mark sessions left open by a crash as 'crashed')
+    experiment manager (a warm loop process; per-experiment tick consumers)
+    ── serving ──
+    experiment manager: every running experiment stopped ('stopped'), loops joined
+    session store: recordings flushed and closed, store closed
+
+Tests use ``with TestClient(create_app(settings)) as client:`` so the lifespan runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+import logging
+from contextlib import asynccontextmanager
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
+
+from armlab import __version__
+from plant.errors import InputError
+from server.auth import COOKIE, Tokens
+from server.experiments import Conflict, DeviceError, ExperimentManager, NotFound
+from server.settings import Settings, with_tokens
+
+log = logging.getLogger(__name__)
+
+REPO_FRONTEND = Path(__file__).resolve().parents[1] / "frontend"
+
+
+def load_rigs(settings: Settings) -> dict[str, tuple[Any, str]]:
+    """Built-in rigs plus ``settings.rig_files``: name → (rig, source)."""
+    from plant.rig import builtin_rig_names, load_rig
+
+    rigs = {n: (load_rig(n), "built-in") for n in builtin_rig_names()}
+    for path in settings.rig_files:
+        rig = load_rig(path)
+        rigs[rig.name] = (rig, str(path))
+    return rigs
+
+
+def _input_error_detail(exc: InputError) -> list[dict[str, Any]]:
+    from drivers.registry import OptionsError
+    from server.setpoints import SetpointError
+
+    if isinstance(exc, OptionsError):
+        return [{"loc": ["body", "driver_options", *e["loc"]], "msg": e["msg"], "type": e["type"],
+                 "input": e.get("input")} for e in exc.errors]
+    if isinstance(exc, SetpointError):
+        return [{"loc": ["body", *exc.field.split(", ")[:1]], "msg": str(exc), "type": "input_error",
+                 "input": exc.value, "rule": exc.rule}]
+    key = getattr(exc, "key", None)
+    loc = ["body", key] if key else ["body"]
+    return [{"loc": loc, "msg": str(exc), "type": "input_error", "input": getattr(exc, "value", None)}]
+
+
+def _controllers_module(controllers: Any) -> Any:
+    if controllers is not None:
+        return controllers
+    return importlib.import_module("controllers")
+
+
+def create_app(settings: Settings | None = None, *, controllers: Any = None, warm_loop: bool = True) -> FastAPI:
+    """Build the app.
+
+    Parameters
+    ----------
+    settings : the one settings object (default: read from ``ARMLAB_*``); missing
+        tokens are generated (``app.state.tokens``; ``armlab serve`` prints them)
+    controllers : the controllers package (``make_controller``, ``controller_names``);
+        default ``import controllers``
+    warm_loop : keep one spawned loop process waiting, so experiments start quickly
+    """
+    settings = settings if settings is not None else Settings()
+    settings, generated = with_tokens(settings)
+    if generated:
+        log.info("tokens were generated (none in the settings)")
+    ctl = _controllers_module(controllers)
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI):
+        from server.stream import TelemetryHub
+
+        store = recordings = None
+        if settings.record_sessions and importlib.util.find_spec("sessions.recorder") is not None:
+            from sessions.store import SessionStore
+
+            from server.recording import Recordings
+
+            store = SessionStore.from_url(settings.database_url, settings.data_dir)
+            crashed = store.mark_unfinished_crashed()
+            if crashed:
+                log.warning("%d session(s) left open by a previous run marked 'crashed'", len(crashed))
+            recordings = Recordings(store)
+        app.state.store = store
+
+        def hub(exp: Any) -> TelemetryHub:
+            exp.hub = TelemetryHub(exp, settings.stream.queue_messages)
+            return exp.hub
+
+        factories = [hub] + ([recordings] if recordings is not None else [])
+        manager = ExperimentManager(settings, load_rigs(settings), ctl, factories, warm=warm_loop)
+        app.state.manager = manager
+        try:
+            yield
+        finally:
+            await manager.close()
+            if store is not None:
+                recordings.join()
+                store.close()
+
+    app = FastAPI(title="armlab lab server", version=__version__, lifespan=lifespan,
+                  description="Real-time control of the flexible arm and the Chula 2 SCARA (docs/server.md).")
+    app.state.settings = settings
+    app.state.tokens = Tokens(settings.operator_token, settings.viewer_token)
+
+    @app.exception_handler(InputError)
+    async def _input(request: Request, exc: InputError) -> JSONResponse:
+        return JSONResponse({"detail": _input_error_detail(exc)}, status_code=422)
+
+    @app.exception_handler(Conflict)
+    async def _conflict(request: Request, exc: Conflict) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(NotFound)
+    async def _not_found(request: Request, exc: NotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    @app.exception_handler(DeviceError)
+    async def _device(request: Request, exc: DeviceError) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=503)
+
+    from server.routes import drivers, estop, experiments, rigs, status, telemetry
+
+    for r in (status.router, rigs.router, drivers.router, experiments.router, estop.router, telemetry.router):
+        app.include_router(r)
+
+    frontend = settings.frontend_dir or REPO_FRONTEND
+    if (frontend / "index.html").is_file():
+        from fastapi.staticfiles import StaticFiles
+
+        @app.middleware("http")
+        async def token_cookie(request: Request, call_next):
+            """``/?token=…`` (the start-up URL) leaves the token in a same-site cookie."""
+            response = await call_next(request)
+            token = request.query_params.get("token")
+            if request.url.path == "/" and app.state.tokens.role(token):
+                response.set_cookie(COOKIE, token, samesite="strict", httponly=False, path="/")
+            return response
+
+        app.mount("/", StaticFiles(directory=frontend, html=True), name="frontend")
+    return app

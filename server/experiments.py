@@ -1,0 +1,424 @@
+"""Experiments in the web process: validate, start a loop process, relay commands, end.
+
+An :class:`Experiment` is one run of one controller on one rig through one
+driver. The :class:`ExperimentManager` validates a request completely before
+anything starts (rig, driver and its options, controller and gains: a bad
+value is a 422 and no process is touched), then hands a :class:`LoopSpec` to a
+warm loop process and follows it through its event pipe.
+
+Per experiment, a pump task reads the tick ring every ``stream.interval_ms``
+and feeds the experiment's *tick consumers* (the WebSocket hub, the session
+recorder, the 3D view …): objects with ``on_rows(rows, first_seq, dropped)``,
+``on_event(t, kind, payload)`` and ``on_end(reason, detail)``. Factories in
+``ExperimentManager.consumer_factories`` are called for each new experiment;
+that is the seam where sessions and the 3D view plug in.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import uuid
+from datetime import datetime, timezone
+from typing import Any, Callable
+
+import numpy as np
+
+from drivers import telemetry
+from drivers.registry import check_driver
+from plant.errors import InputError
+from plant.rig import Rig
+from server import ring as rb
+from server.loop import STOP_REASONS, SetController, SetReference, Stop
+from server.process import LoopPool, LoopProcess, LoopSpec
+from server.settings import Settings
+from server.setpoints import build_reference
+
+log = logging.getLogger(__name__)
+
+
+class Conflict(Exception):
+    """The request is valid but the server's state refuses it (HTTP 409)."""
+
+
+class NotFound(KeyError):
+    def __str__(self) -> str:
+        return f"no experiment {self.args[0]!r}"
+
+
+class DeviceError(Exception):
+    """The driver could not be opened or the loop process failed to start (HTTP 503)."""
+
+
+def jsonable(o: Any) -> Any:
+    """numpy arrays/scalars → lists/floats, non-finite floats → None."""
+    if isinstance(o, dict):
+        return {str(k): jsonable(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [jsonable(v) for v in o]
+    if isinstance(o, np.ndarray):
+        return jsonable(o.tolist())
+    if isinstance(o, np.generic):
+        return jsonable(o.item())
+    if isinstance(o, float) and not math.isfinite(o):
+        return None
+    return o
+
+
+def check_finite(o: Any, path: str) -> None:
+    """Raise InputError naming the first NaN/inf (or non-number leaf) in a gains/weights tree."""
+    if isinstance(o, dict):
+        for k, v in o.items():
+            check_finite(v, f"{path}.{k}")
+    elif isinstance(o, (list, tuple)):
+        for i, v in enumerate(o):
+            check_finite(v, f"{path}[{i}]")
+    elif isinstance(o, bool) or not isinstance(o, (int, float)):
+        if not isinstance(o, str):
+            raise InputError(f"{path} = {o!r}: must be a number or a list of numbers")
+    elif not math.isfinite(o):
+        raise InputError(f"{path} = {o!r}: must be a finite number (no NaN or infinity)")
+
+
+def _now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+
+
+class Experiment:
+    """One running (or finished) experiment, as the web process sees it."""
+
+    def __init__(self, exp_id: str, rig_name: str, rig: Rig, rig_source: str, driver: str,
+                 driver_options: dict, controller_name: str, controller: Any, user: str):
+        self.id, self.rig_name, self.rig, self.rig_source = exp_id, rig_name, rig, rig_source
+        self.kind = rig.kind
+        self.driver, self.driver_options = driver, driver_options
+        self.controller_name, self.controller = controller_name, controller
+        self.user = user
+        self.state = "starting"
+        self.end_reason: str | None = None
+        self.end_detail = ""
+        self.started_at = _now()
+        self.ended_at: str | None = None
+        self.scheduler: dict[str, Any] = {}
+        self.setpoint: dict[str, Any] | None = None
+        self.events: list[dict[str, Any]] = []
+        self.session_id: str | None = None
+        self.consumers: list[Any] = []
+        self.ring: rb.TickRing | None = None
+        self.proc: LoopProcess | None = None
+        self.channels = telemetry.names(rig.kind)
+        self.rate_hz = rig.sampling.rate
+        self._started: asyncio.Future | None = None
+        self._ended = asyncio.Event()
+        self._pump: asyncio.Task | None = None
+
+    @property
+    def running(self) -> bool:
+        return self.state in ("starting", "running")
+
+    def send(self, command: Any) -> None:
+        """Queue a command for the loop (applied between two cycles)."""
+        if self.proc is None:
+            raise Conflict(f"experiment {self.id} has no loop process")
+        try:
+            self.proc.send(command)
+        except (BrokenPipeError, OSError) as exc:
+            raise Conflict(f"experiment {self.id}: the loop process is gone ({exc})") from None
+
+    def loop_stats(self) -> dict[str, Any]:
+        """Rate, period error and counters from the ring (the last ≤ 5 s of ticks)."""
+        r = self.ring
+        out: dict[str, Any] = {"rate_hz": None, "period_error_p99_us": None, "period_error_p50_us": None,
+                               "lateness_p99_us": None, "overruns": None, "cycles": None, "stale_cycles": None,
+                               "late_over_1ms": None, "nominal_rate_hz": self.rate_hz,
+                               "scheduler": self.scheduler.get("policy"), "realtime": self.scheduler.get("realtime"),
+                               "warning": self.scheduler.get("warning")}
+        if r is None or r.ints is None:
+            return out
+        ints = r.ints
+        out.update(cycles=int(ints[rb.I_CYCLES]), overruns=int(ints[rb.I_OVERRUNS]),
+                   stale_cycles=int(ints[rb.I_STALE]), late_over_1ms=int(ints[rb.I_LATE_1MS]))
+        rows = r.latest(int(5 * self.rate_hz))
+        if len(rows) >= 3:
+            period = rows[1:, 2]
+            err = np.abs(period - 1.0 / self.rate_hz) * 1e6
+            span = rows[-1, 0] - rows[0, 0]
+            out.update(rate_hz=float((len(rows) - 1) / span) if span > 0 else None,
+                       period_error_p99_us=float(np.percentile(err, 99)),
+                       period_error_p50_us=float(np.percentile(err, 50)),
+                       lateness_p99_us=float(np.percentile(rows[:, 3], 99) * 1e6))
+        return out
+
+    def summary(self) -> dict[str, Any]:
+        return {"id": self.id, "rig": self.rig_name, "kind": self.kind, "driver": self.driver,
+                "driver_options": self.driver_options, "controller": self.controller_name, "state": self.state,
+                "end_reason": self.end_reason, "end_detail": self.end_detail, "started_at": self.started_at,
+                "ended_at": self.ended_at, "user": self.user, "setpoint": self.setpoint,
+                "session_id": self.session_id, "rate_hz": self.rate_hz, "channels": self.channels}
+
+
+class ExperimentManager:
+    """Starts, commands and ends experiments (see the module docstring)."""
+
+    def __init__(self, settings: Settings, rigs: dict[str, tuple[Rig, str]], controllers: Any,
+                 consumer_factories: list[Callable[[Experiment], Any]] | None = None, warm: bool = True):
+        self.settings = settings
+        self.rigs = rigs
+        self.controllers = controllers
+        self.consumer_factories = list(consumer_factories or [])
+        self.experiments: dict[str, Experiment] = {}
+        self.estop: dict[str, Any] = {"latched": False, "since": None, "by": None, "stopped": []}
+        self._pool = LoopPool(warm=warm)
+        self._closing = False
+
+    # ---- lookup
+    def get(self, exp_id: str) -> Experiment:
+        exp = self.experiments.get(exp_id)
+        if exp is None:
+            raise NotFound(exp_id)
+        return exp
+
+    def running(self) -> list[Experiment]:
+        return [e for e in self.experiments.values() if e.running]
+
+    def controller_names(self, kind: str) -> list[str]:
+        return list(self.controllers.controller_names(kind))
+
+    def rig(self, name: str) -> tuple[Rig, str]:
+        hit = self.rigs.get(name)
+        if hit is None:
+            raise InputError(f"rig = {name!r}: unknown rig; known: {', '.join(sorted(self.rigs))}")
+        return hit
+
+    # ---- start
+    async def start(self, body: dict[str, Any], user: str) -> Experiment:
+        if self.estop["latched"]:
+            raise Conflict("the E-stop is latched: reset it (POST /api/estop/reset) before starting")
+        rig, source = self.rig(body["rig"])
+        if rig.kind == "flexible_arm" and len(rig.gauges.positions) != 3:
+            raise InputError(f"rig = {body['rig']!r}: has {len(rig.gauges.positions)} strain gauges; "
+                             "the telemetry layout carries exactly 3")
+        for k in ("gains", "weights"):
+            if body.get(k) is not None:
+                check_finite(body[k], k)
+        names = self.controller_names(rig.kind)
+        if body["controller"] not in names:
+            raise InputError(f"controller = {body['controller']!r}: unknown for a {rig.kind} rig; "
+                             f"known: {', '.join(names)}")
+        opts = await asyncio.to_thread(check_driver, body["driver"], rig, body.get("driver_options") or {})
+        ctl = await asyncio.to_thread(self.controllers.make_controller, body["controller"], rig,
+                                      gains=body.get("gains"), weights=body.get("weights"))
+        running = self.running()
+        if len(running) >= self.settings.loop.max_experiments:
+            raise Conflict(f"{len(running)} experiments are running (loop.max_experiments = "
+                           f"{self.settings.loop.max_experiments}); stop one first")
+        if any(e.rig_name == body["rig"] for e in running):
+            raise Conflict(f"rig {body['rig']!r} is already running an experiment")
+
+        exp = Experiment(uuid.uuid4().hex[:12], body["rig"], rig, source, body["driver"],
+                         opts.model_dump(mode="json"), body["controller"], ctl, user)
+        n_cols = len(exp.channels)
+        exp.ring = rb.TickRing.create(n_cols, max(1024, int(self.settings.loop.ring_seconds * exp.rate_hz)))
+        loop = asyncio.get_running_loop()
+        exp._started = loop.create_future()
+        self.experiments[exp.id] = exp
+        try:
+            exp.proc = await asyncio.to_thread(self._pool.take)
+            from plant.rig import dumps_rig
+
+            exp.proc.send(LoopSpec(exp.id, dumps_rig(rig), exp.driver, exp.driver_options, ctl, exp.ring.name,
+                                   self.settings.loop))
+        except Exception as exc:
+            self._discard(exp)
+            raise DeviceError(f"could not start the loop process: {exc}") from exc
+        loop.add_reader(exp.proc.events.fileno(), self._on_readable, exp)
+        try:
+            await asyncio.wait_for(asyncio.shield(exp._started), self.settings.loop.start_timeout_s)
+        except asyncio.TimeoutError:
+            await self._finish(exp, "error", "the loop process did not start in time")
+            raise DeviceError(f"experiment {exp.id}: the loop process did not start within "
+                              f"{self.settings.loop.start_timeout_s:g} s") from None
+        except DeviceError:
+            raise
+        for factory in self.consumer_factories:
+            try:
+                c = factory(exp)
+            except Exception:
+                log.exception("tick consumer factory %r failed for experiment %s", factory, exp.id)
+                continue
+            if c is not None:
+                exp.consumers.append(c)
+        exp._pump = asyncio.create_task(self._pump_ticks(exp), name=f"pump-{exp.id}")
+        return exp
+
+    def _discard(self, exp: Experiment) -> None:
+        self.experiments.pop(exp.id, None)
+        if exp.ring is not None:
+            exp.ring.close()
+            exp.ring.unlink()
+            exp.ring = None
+
+    # ---- events from the loop process
+    def _on_readable(self, exp: Experiment) -> None:
+        conn = exp.proc.events
+        try:
+            while conn.poll():
+                kind, payload = conn.recv()
+                self._handle(exp, kind, payload)
+        except (EOFError, OSError):
+            asyncio.get_running_loop().remove_reader(conn.fileno())
+            if exp.running:
+                code = exp.proc.proc.exitcode
+                asyncio.create_task(self._finish(exp, "error", f"the loop process exited unexpectedly "
+                                                               f"(exit code {code})"))
+
+    def _handle(self, exp: Experiment, kind: str, payload: dict) -> None:
+        if kind == "started":
+            exp.state = "running"
+            exp.scheduler = payload.get("scheduler", {})
+            if exp.scheduler.get("warning"):
+                log.warning("experiment %s: %s", exp.id, exp.scheduler["warning"])
+            if exp._started and not exp._started.done():
+                exp._started.set_result(True)
+        elif kind == "failed":
+            exp.scheduler = payload.get("scheduler", {})
+            err = payload.get("error", "driver failed to open")
+            if exp._started and not exp._started.done():
+                exp._started.set_exception(DeviceError(f"driver {exp.driver!r} could not open: {err}"))
+            asyncio.create_task(self._finish(exp, "error", err, failed=True))
+        elif kind in ("applied", "refused"):
+            ev = {"kind": payload.get("kind"), "t": payload.get("t"), "cycle": payload.get("cycle"),
+                  "applied": kind == "applied", "payload": payload.get("payload"), "error": payload.get("error")}
+            exp.events.append(ev)
+            del exp.events[:-200]
+            for c in list(exp.consumers):
+                self._call(exp, c, "on_event", ev["t"], ev["kind"] if kind == "applied" else f"{ev['kind']}-refused",
+                           ev["payload"] if kind == "applied" else {"error": ev["error"]})
+        elif kind == "stopped":
+            asyncio.create_task(self._finish(exp, payload.get("reason", "stopped"), payload.get("detail", ""),
+                                             t=payload.get("t")))
+
+    def _call(self, exp: Experiment, consumer: Any, method: str, *args: Any) -> None:
+        try:
+            getattr(consumer, method)(*args)
+        except Exception:
+            log.exception("experiment %s: tick consumer %r.%s failed; removed", exp.id, consumer, method)
+            if consumer in exp.consumers:
+                exp.consumers.remove(consumer)
+
+    async def _pump_ticks(self, exp: Experiment) -> None:
+        reader = exp.ring.reader(from_start=True)
+        interval = self.settings.stream.interval_ms / 1000.0
+        while True:
+            ended = exp._ended.is_set()
+            rows, first, dropped = reader.read()
+            if len(rows) or dropped:
+                for c in list(exp.consumers):
+                    self._call(exp, c, "on_rows", rows, first, dropped)
+            if ended:
+                return
+            await asyncio.sleep(interval)
+
+    async def _finish(self, exp: Experiment, reason: str, detail: str, t: float | None = None,
+                      failed: bool = False) -> None:
+        if exp._ended.is_set() or exp.end_reason is not None:
+            return
+        exp.end_reason = reason if reason in STOP_REASONS else "error"
+        exp.end_detail, exp.ended_at = detail, _now()
+        exp.state = "failed" if failed else "stopped"
+        exp._ended.set()
+        if exp._started and not exp._started.done():
+            exp._started.set_exception(DeviceError(detail))
+        if exp._pump is not None:
+            await exp._pump      # last rows to every consumer
+        for c in list(exp.consumers):
+            self._call(exp, c, "on_event", t, "stopped", {"reason": exp.end_reason, "detail": detail})
+            self._call(exp, c, "on_end", exp.end_reason, detail)
+        if exp.proc is not None:
+            try:
+                asyncio.get_running_loop().remove_reader(exp.proc.events.fileno())
+            except (ValueError, OSError):
+                pass
+            await asyncio.to_thread(exp.proc.close, 5.0)
+        if exp.ring is not None:
+            ring, exp.ring = exp.ring, None
+            ring.unlink()
+            ring.close()
+        log.info("experiment %s ended: %s %s", exp.id, exp.end_reason, detail)
+
+    async def wait_ended(self, exp: Experiment, timeout: float = 5.0) -> bool:
+        try:
+            await asyncio.wait_for(exp._ended.wait(), timeout)
+            return True
+        except asyncio.TimeoutError:
+            return False
+
+    # ---- commands
+    async def stop(self, exp: Experiment, reason: str = "stopped", detail: str = "") -> Experiment:
+        if exp.running:
+            try:
+                exp.send(Stop(reason, detail))
+            except Conflict:
+                await self._finish(exp, "error", "the loop process is gone")
+            if not await self.wait_ended(exp, 5.0):
+                exp.proc.proc.kill()
+                await self._finish(exp, reason, detail + " (loop process killed: it did not stop in 5 s)")
+        return exp
+
+    def _require_running(self, exp: Experiment) -> None:
+        if self.estop["latched"]:
+            raise Conflict("the E-stop is latched")
+        if exp.state != "running":
+            raise Conflict(f"experiment {exp.id} is {exp.state}" + (f" ({exp.end_reason})" if exp.end_reason else ""))
+
+    def set_setpoint(self, exp: Experiment, body: dict[str, Any]) -> dict[str, Any]:
+        self._require_running(exp)
+        current = None
+        if exp.kind == "scara" and exp.ring is not None:
+            last = exp.ring.latest(1)
+            if len(last):
+                idx = telemetry.index("scara")
+                current = last[0, [idx["theta1"], idx["theta2"], idx["d3"]]]
+        ref, payload = build_reference(exp.rig, body, current)
+        exp.send(SetReference(ref, payload))
+        exp.setpoint = payload
+        return payload
+
+    def gains(self, exp: Experiment) -> dict[str, Any]:
+        return jsonable(exp.controller.gains())
+
+    async def set_gains(self, exp: Experiment, gains: dict | None, weights: dict | None,
+                        force: bool = False) -> dict[str, Any]:
+        self._require_running(exp)
+        if (gains is None) == (weights is None):
+            raise InputError("give exactly one of 'gains' (the controller's matrices) or 'weights' (Q, R to design from)")
+        check_finite(gains if gains is not None else weights, "gains" if gains is not None else "weights")
+        old = exp.controller
+        if gains is not None:
+            new = await asyncio.to_thread(old.with_gains, gains, force=force)
+        else:
+            new = await asyncio.to_thread(old.with_weights, weights)
+        out = jsonable(new.gains())
+        exp.send(SetController(new, {"gains": out, "force": force, "weights": jsonable(weights)}))
+        exp.controller = new
+        return out
+
+    async def trigger_estop(self, by: str) -> dict[str, Any]:
+        running = self.running()
+        if not self.estop["latched"]:
+            self.estop.update(latched=True, since=_now(), by=by, stopped=[e.id for e in running])
+        else:
+            self.estop["stopped"] = sorted(set(self.estop["stopped"]) | {e.id for e in running})
+        await asyncio.gather(*(self.stop(e, "estop", f"E-stop by {by}") for e in running))
+        return dict(self.estop)
+
+    def reset_estop(self) -> dict[str, Any]:
+        self.estop.update(latched=False, since=None, by=None, stopped=[])
+        return dict(self.estop)
+
+    async def close(self) -> None:
+        """Stop every experiment (reason ``stopped``), then the spare process."""
+        self._closing = True
+        await asyncio.gather(*(self.stop(e, "stopped", "server shutting down") for e in self.running()))
+        await asyncio.to_thread(self._pool.close)

@@ -1,0 +1,83 @@
+"""Every experiment is a session: the tick consumer that records it.
+
+Opens a session with the experiment's metadata (rig file as run, driver and
+options, controller and gains, user, software version), feeds every tick to a
+``sessions.recorder.Recorder`` (whose ``append`` never blocks), logs setpoint
+and gains changes as timed events and closes the session with the end reason.
+Closing waits for the writer thread, so it runs off the event loop.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Any
+
+import numpy as np
+
+from armlab import __version__
+from plant.rig import dumps_rig, rig_digest
+
+log = logging.getLogger(__name__)
+
+
+def session_meta(exp: Any) -> dict[str, Any]:
+    from server.experiments import jsonable
+
+    try:
+        gains = jsonable(exp.controller.gains())
+    except Exception:
+        gains = None
+    return {"rig": exp.rig_name, "rig_toml": dumps_rig(exp.rig), "rig_digest": rig_digest(exp.rig), "kind": "live",
+            "driver": exp.driver, "driver_options": exp.driver_options, "controller": exp.controller_name,
+            "gains": gains, "user": exp.user, "software_version": __version__, "started_at": exp.started_at,
+            "experiment_id": exp.id}
+
+
+class Recordings:
+    """The consumer factory: records each new experiment in ``store``; :meth:`join` waits
+    for sessions still being closed (call it before closing the store)."""
+
+    def __init__(self, store: Any):
+        self.store = store
+        self._closing: set[threading.Thread] = set()
+
+    def __call__(self, exp: Any) -> "SessionRecording":
+        return SessionRecording(self, exp)
+
+    def join(self, timeout: float = 30.0) -> None:
+        for t in list(self._closing):
+            t.join(timeout)
+
+
+class SessionRecording:
+    """Tick consumer: one experiment → one recorded session."""
+
+    def __init__(self, owner: Recordings, exp: Any):
+        from sessions.recorder import Recorder
+
+        self.owner = owner
+        store = self.store = owner.store
+        self.session_id = store.create_session(session_meta(exp))
+        exp.session_id = self.session_id
+        self.recorder = Recorder(store, self.session_id, list(exp.channels), rate_hz=exp.rate_hz).start()
+
+    def on_rows(self, rows: np.ndarray, first_seq: int, dropped: int) -> None:
+        if len(rows):
+            self.recorder.append(rows)
+
+    def on_event(self, t: float | None, kind: str, payload: Any) -> None:
+        from server.experiments import jsonable
+
+        self.recorder.event(t, kind, jsonable(payload))
+
+    def on_end(self, reason: str, detail: str) -> None:
+        def close() -> None:
+            try:
+                self.recorder.close(reason)
+            except Exception:
+                log.exception("session %s: closing the recording failed", self.session_id)
+
+        t = threading.Thread(target=close, name=f"close-{self.session_id[:8]}", daemon=True)
+        self.owner._closing.add(t)
+        t.start()

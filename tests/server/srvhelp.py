@@ -1,0 +1,99 @@
+"""Helpers of the server tests (tokens, settings, starting experiments)."""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+
+import pytest
+
+
+def need(module: str, install: str):
+    """Import ``module`` or skip with what to install (fail instead when CI=true)."""
+    try:
+        return importlib.import_module(module)
+    except ImportError:
+        msg = f"{module} is not installed: pip install {install}"
+        if os.environ.get("CI") == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
+
+
+OPERATOR, VIEWER = "operator-token-for-tests", "viewer-token-for-tests"
+OP = {"Authorization": f"Bearer {OPERATOR}"}
+VI = {"Authorization": f"Bearer {VIEWER}"}
+
+
+def make_settings(data_dir, **kw):
+    from server.settings import Settings
+
+    kw.setdefault("record_sessions", False)
+    return Settings(operator_token=OPERATOR, viewer_token=VIEWER, data_dir=data_dir, **kw)
+
+
+def controllers():
+    """The controllers package once it exists, else the local stand-in."""
+    import importlib.util
+
+    if importlib.util.find_spec("controllers.registry") is not None:
+        import controllers as real
+
+        return real
+    import standin
+
+    return standin
+
+
+def start(client, rig="flexarm-default", driver="sim", controller=None, **body):
+    controller = controller or ("pd" if rig.startswith("flexarm") else "pid")
+    r = client.post("/api/experiments", json={"rig": rig, "driver": driver, "controller": controller, **body},
+                    headers=OP)
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def stop_all(client):
+    client.post("/api/estop/reset", headers=OP)
+    for e in client.get("/api/experiments", headers=OP).json():
+        if e["state"] in ("starting", "running"):
+            client.post(f"/api/experiments/{e['id']}/stop", headers=OP)
+
+
+def telemetry_until(ws, pred, limit=2000):
+    """Receive messages until pred(message) is true; returns all messages."""
+    out = []
+    for _ in range(limit):
+        m = json.loads(ws.receive_text())
+        out.append(m)
+        if pred(m):
+            return out
+    raise AssertionError(f"condition not met in {limit} messages; last: {out[-1] if out else None}")
+
+
+def scaled_gains(gains: dict, factor: float = 1.1) -> tuple[dict, str]:
+    """A copy of a gains dict with its first numeric leaf scaled, and the path of that leaf."""
+    import copy
+
+    g = copy.deepcopy(gains)
+
+    def walk(o, path):
+        if isinstance(o, dict):
+            for k in o:
+                if isinstance(o[k], (int, float)) and not isinstance(o[k], bool):
+                    o[k] *= factor
+                    return f"{path}.{k}"
+                hit = walk(o[k], f"{path}.{k}")
+                if hit:
+                    return hit
+        elif isinstance(o, list):
+            for i in range(len(o)):
+                if isinstance(o[i], (int, float)) and not isinstance(o[i], bool):
+                    o[i] *= factor
+                    return f"{path}[{i}]"
+                hit = walk(o[i], f"{path}[{i}]")
+                if hit:
+                    return hit
+        return None
+
+    return g, walk(g, "gains")

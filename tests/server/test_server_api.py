@@ -1,0 +1,157 @@
+"""Whole experiments over REST + WebSocket: sim, and canopen ↔ emulator on the virtual bus."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from srvhelp import OP, VI, VIEWER, scaled_gains, start, stop_all, telemetry_until
+
+
+@pytest.fixture(autouse=True)
+def _clean(client):
+    yield
+    stop_all(client)
+
+
+def samples(msgs, name):
+    return np.concatenate([m["samples"][name] for m in msgs if m["type"] == "telemetry"] or [[]])
+
+
+def run_whole_experiment(client, driver, driver_options):
+    eid = start(client, driver=driver, driver_options=driver_options)
+    assert client.get(f"/api/experiments/{eid}", headers=VI).json()["state"] == "running"
+    with client.websocket_connect(f"/ws/telemetry?experiment={eid}&token={VIEWER}") as ws:
+        hello = json.loads(ws.receive_text())
+        assert hello["type"] == "hello" and hello["rate_hz"] == 1000.0 and not hello["replay"]
+        names = [c["name"] for c in hello["channels"]]
+        assert {"t", "theta", "theta_dot", "q1", "q2", "eps1", "torque", "setpoint", "theta_hat"} <= set(names)
+        first = telemetry_until(ws, lambda m: m["type"] == "telemetry" and m["first_cycle"] > 300)
+        tele = [m for m in first if m["type"] == "telemetry"]
+        assert [m["seq"] for m in tele] == list(range(1, len(tele) + 1)), "no frame lost on a fast client"
+        cyc = samples(first, "cycle")
+        assert np.array_equal(cyc, np.arange(cyc[0], cyc[0] + len(cyc))), "every sample, in order"
+        assert sum(m["n"] for m in tele) / len(tele) < 40, "batched at >= 30 messages/s"
+
+        r = client.put(f"/api/experiments/{eid}/setpoint", json={"theta": 0.5, "duration": 0.3}, headers=OP)
+        assert r.status_code == 200 and r.json()["setpoint"] == {"theta": 0.5, "duration": 0.3}
+        gains = client.get(f"/api/experiments/{eid}/gains", headers=VI).json()["gains"]
+        new, _ = scaled_gains(gains, 1.1)
+        r = client.put(f"/api/experiments/{eid}/gains", json={"gains": new}, headers=OP)
+        assert r.status_code == 200, r.text
+        msgs = telemetry_until(ws, lambda m: m["type"] == "telemetry" and samples([m], "t")[-1] > 2.5)
+        kinds = [m["kind"] for m in msgs if m["type"] == "event"]
+        assert kinds[:2] == ["setpoint", "gains"]
+        sp = samples(msgs, "setpoint")
+        assert sp[-1] == 0.5 and sp[0] < 0.5
+        theta = samples(msgs, "theta")
+        assert theta[:50].mean() < 0.1 and abs(theta[-1000:].mean() - 0.5) < 0.15, "the arm follows the setpoint"
+        assert client.get(f"/api/experiments/{eid}/gains", headers=VI).json()["gains"] == new
+
+        status = client.get("/api/status", headers=VI).json()
+        loop = next(e for e in status["experiments"] if e["id"] == eid)["loop"]
+        assert 800 < loop["rate_hz"] < 1200          # an average over the last seconds
+        assert loop["period_error_p99_us"] >= 0 and loop["overruns"] >= 0 and loop["cycles"] > 2000
+        assert loop["scheduler"] in ("SCHED_FIFO", "SCHED_OTHER")
+
+        r = client.post(f"/api/experiments/{eid}/stop", headers=OP)
+        assert r.status_code == 200 and r.json()["end_reason"] == "stopped"
+        tail = telemetry_until(ws, lambda m: m["type"] == "end")
+        assert tail[-1]["reason"] == "stopped"
+        assert samples(tail, "torque")[-1] == 0.0
+    exp = client.get(f"/api/experiments/{eid}", headers=VI).json()
+    assert exp["state"] == "stopped" and exp["end_reason"] == "stopped"
+    assert [e["kind"] for e in exp["events"]] == ["setpoint", "gains"]
+    return exp
+
+
+def test_whole_experiment_sim(client):
+    run_whole_experiment(client, "sim", {"seed": 1})
+
+
+def test_whole_experiment_canopen_emulator(client, channel):
+    exp = run_whole_experiment(client, "canopen", {"channel": channel, "emulator": {"seed": 1}})
+    assert exp["driver"] == "canopen" and exp["driver_options"]["channel"] == channel
+
+
+def test_emulator_silent_ends_with_driver_timeout(client, channel):
+    eid = start(client, driver="canopen", driver_options={"channel": channel, "emulator": {"silence_after": 400}})
+    with client.websocket_connect(f"/ws/telemetry?experiment={eid}&token={VIEWER}") as ws:
+        msgs = telemetry_until(ws, lambda m: m["type"] == "end")
+    assert msgs[-1]["reason"] == "driver-timeout" and "no fresh data" in msgs[-1]["detail"]
+    assert samples(msgs, "torque")[-1] == 0.0
+    cycles = samples(msgs, "cycle")
+    assert 400 <= cycles[-1] <= 405, "zero torque within 5 cycles of the last frame"
+    exp = client.get(f"/api/experiments/{eid}", headers=VI).json()
+    assert exp["end_reason"] == "driver-timeout"
+
+
+def test_estop_latches_until_reset(client):
+    eid = start(client)
+    r = client.post("/api/estop", headers=OP)
+    assert r.status_code == 200 and r.json()["latched"] and eid in r.json()["stopped"]
+    exp = client.get(f"/api/experiments/{eid}", headers=VI).json()
+    assert exp["state"] == "stopped" and exp["end_reason"] == "estop"
+    r = client.post("/api/experiments", json={"rig": "flexarm-default", "driver": "sim", "controller": "pd"},
+                    headers=OP)
+    assert r.status_code == 409 and "E-stop" in r.json()["detail"]
+    assert client.get("/api/status", headers=VI).json()["estop"]["latched"]
+    assert client.post("/api/estop/reset", headers=OP).json()["latched"] is False
+    eid2 = start(client)
+    assert client.get(f"/api/experiments/{eid2}", headers=VI).json()["state"] == "running"
+
+
+def test_scara_cartesian_setpoint_and_decimation(client):
+    eid = start(client, rig="chula2-default")
+    target = {"x": 0.9, "y": 0.4, "z": 0.3}
+    r = client.put(f"/api/experiments/{eid}/setpoint", json=target, headers=OP)
+    assert r.status_code == 200
+    sp = r.json()["setpoint"]
+    from plant.rig import load_rig
+    from plant.scara.kinematics import forward
+
+    assert np.allclose(forward(load_rig("chula2-default"), [sp["theta1"], sp["theta2"], sp["d3"]]),
+                       [0.9, 0.4, 0.3])
+    with client.websocket_connect(f"/ws/telemetry?experiment={eid}&decimate=10&channels=theta1,x&token={VIEWER}") \
+            as ws:
+        hello = json.loads(ws.receive_text())
+        assert [c["name"] for c in hello["channels"]] == ["t", "cycle", "theta1", "x"]
+        msgs = telemetry_until(ws, lambda m: m["type"] == "telemetry" and m["samples"]["t"][-1] > 0.5)
+    tele = [m for m in msgs if m["type"] == "telemetry"]
+    cyc = samples(tele, "cycle")
+    assert (cyc % 10 == 0).all() and (np.diff(cyc) == 10).all()
+    assert set(tele[-1]["samples"]) == {"t", "cycle", "theta1", "x"}
+
+
+def test_ws_refuses_bad_parameters(client):
+    eid = start(client)
+    for q, code in ((f"experiment=nope&token={VIEWER}", 4404), (f"experiment={eid}&decimate=0&token={VIEWER}", 4422),
+                    (f"experiment={eid}&channels=bogus&token={VIEWER}", 4422)):
+        with client.websocket_connect(f"/ws/telemetry?{q}") as ws:
+            m = json.loads(ws.receive_text())
+            assert m["type"] == "error"
+            with pytest.raises(Exception) as exc:
+                ws.receive_text()
+            assert getattr(exc.value, "code", None) == code
+
+
+def test_finished_experiment_stream_ends_at_once(client):
+    eid = start(client)
+    client.post(f"/api/experiments/{eid}/stop", headers=OP)
+    with client.websocket_connect(f"/ws/telemetry?experiment={eid}&token={VIEWER}") as ws:
+        msgs = telemetry_until(ws, lambda m: m["type"] == "end", limit=5)
+    assert msgs[0]["type"] == "hello" and msgs[-1]["reason"] == "stopped"
+
+
+def test_two_rigs_at_once_and_one_experiment_per_rig(client):
+    a = start(client)
+    b = start(client, rig="chula2-default")
+    r = client.post("/api/experiments", json={"rig": "flexarm-default", "driver": "sim", "controller": "pd"},
+                    headers=OP)
+    assert r.status_code == 409
+    running = {e["id"] for e in client.get("/api/status", headers=VI).json()["experiments"]}
+    assert {a, b} <= running
+    time.sleep(0.2)
