@@ -16,11 +16,13 @@ from __future__ import annotations
 import importlib
 import importlib.util
 import logging
+import math
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
 
 from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 
 from armlab import __version__
@@ -58,6 +60,19 @@ def _input_error_detail(exc: InputError) -> list[dict[str, Any]]:
     key = getattr(exc, "key", None)
     loc = ["body", key] if key else ["body"]
     return [{"loc": loc, "msg": str(exc), "type": "input_error", "input": getattr(exc, "value", None)}]
+
+
+def _safe(o: Any) -> Any:
+    """JSON-safe: non-finite floats become the strings 'NaN', 'Infinity', '-Infinity'."""
+    if isinstance(o, float) and not math.isfinite(o):
+        return "NaN" if o != o else ("Infinity" if o > 0 else "-Infinity")
+    if isinstance(o, dict):
+        return {str(k): _safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_safe(v) for v in o]
+    if isinstance(o, (str, int, float, bool)) or o is None:
+        return o
+    return str(o)
 
 
 def _controllers_module(controllers: Any) -> Any:
@@ -122,7 +137,12 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
 
     @app.exception_handler(InputError)
     async def _input(request: Request, exc: InputError) -> JSONResponse:
-        return JSONResponse({"detail": _input_error_detail(exc)}, status_code=422)
+        return JSONResponse({"detail": _safe(_input_error_detail(exc))}, status_code=422)
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError) -> JSONResponse:
+        errors = [{k: v for k, v in e.items() if k in ("loc", "msg", "type", "input", "ctx")} for e in exc.errors()]
+        return JSONResponse({"detail": _safe(errors)}, status_code=422)
 
     @app.exception_handler(Conflict)
     async def _conflict(request: Request, exc: Conflict) -> JSONResponse:

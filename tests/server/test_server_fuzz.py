@@ -1,0 +1,65 @@
+"""Schemathesis fuzzes every operation of the OpenAPI schema: no input makes a 5xx.
+
+Cases are generated from the app's own schema and sent through the test
+client (so the lifespan and the loop processes run); half of the cases that
+take an experiment id get the id of a running experiment, so setpoint and
+gains fuzzing reach the validation code, not only the 404.
+"""
+
+from __future__ import annotations
+
+import random
+import tempfile
+
+import pytest
+
+from srvhelp import OP, VI, controllers, make_settings, need
+
+schemathesis = need("schemathesis", "schemathesis")
+from hypothesis import HealthCheck, settings  # noqa: E402
+
+from server.app import create_app  # noqa: E402
+
+APP = create_app(make_settings(tempfile.mkdtemp(prefix="armlab-fuzz-"), loop={"max_experiments": 2}), controllers=controllers())
+SCHEMA = schemathesis.openapi.from_dict(APP.openapi())
+_rng = random.Random(0)
+
+
+@pytest.fixture(scope="module")
+def live():
+    from fastapi.testclient import TestClient
+
+    with TestClient(APP) as c:
+        yield c
+
+
+def running_experiment(c) -> str:
+    c.post("/api/estop/reset", headers=OP)
+    for e in c.get("/api/experiments", headers=OP).json():
+        if e["state"] == "running" and e["rig"] == "flexarm-default":
+            return e["id"]
+    r = c.post("/api/experiments", json={"rig": "flexarm-default", "driver": "sim", "controller": "pd"}, headers=OP)
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+@SCHEMA.parametrize()
+@settings(max_examples=25, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
+                                 HealthCheck.filter_too_much])
+def test_no_server_errors(case, live):
+    headers = dict(case.headers or {})
+    headers.update(_rng.choice([OP, OP, VI, {}]))
+    if case.path_parameters and "experiment_id" in case.path_parameters and _rng.random() < 0.5:
+        case.path_parameters["experiment_id"] = running_experiment(live)
+    kw = case.as_transport_kwargs(base_url="http://testserver")
+    body = {}
+    if "json" in kw:
+        body["json"] = kw["json"]
+    elif kw.get("data") is not None:
+        body["content"] = kw["data"] if isinstance(kw["data"], (bytes, str)) else str(kw["data"])
+    r = live.request(kw["method"], kw["url"], params=kw.get("params"), headers={**kw.get("headers", {}), **headers},
+                     **body)
+    assert r.status_code < 500, f"{case.method} {case.formatted_path}: {r.status_code} {r.text[:300]}"
+    if r.status_code == 422:
+        assert r.json()["detail"], "a 422 says what is wrong"
