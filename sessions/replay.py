@@ -131,7 +131,8 @@ async def replay_messages(store: SessionStore, session_id: str, speed: float = 1
     cols = [names.index(c) for c in want]
     ci = names.index("cycle") if "cycle" in names else None
     units = {c.name: c.unit for c in BY_KIND.get(info.get("rig_kind") or "", ())}
-    exp = (info.get("meta") or {}).get("experiment")
+    meta = info.get("meta") or {}
+    exp = meta.get("experiment_id", meta.get("experiment"))   # the experiment it recorded, if live
     t_start = info["t_first"] if info["t_first"] is not None else 0.0
     t_end = info["t_last"] if info["t_last"] is not None else t_start
     events = sorted((e for e in store.events(session_id) if e["t"] is not None), key=lambda e: e["t"])

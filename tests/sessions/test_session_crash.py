@@ -93,3 +93,82 @@ def test_sigkill_while_recording_loses_at_most_a_second(backend, tmp_path):
         assert np.array_equal(got, expected_physics(m, seed))  # the very values the child measured
     finally:
         store.close()
+
+
+# --------------------------------------------------------------------------- the real server
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.mark.timeout(180)
+def test_sigkill_of_the_real_server_while_recording(tmp_path):
+    """``server.app`` under uvicorn records an experiment; SIGKILL; restart semantics as above.
+
+    The server owns the loop clock, so the bound on what was lost uses the
+    loop's cycle counter read from ``/api/status`` just before the kill plus
+    the cycles that can have run between that request and the kill.
+    """
+    pytest.importorskip("server.app", reason="the lab server (issue 5) is not present")
+    httpx = pytest.importorskip("httpx")
+    port = _free_port()
+    token = "operator-token-crash-test"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
+               ARMLAB_OPERATOR_TOKEN=token, ARMLAB_VIEWER_TOKEN="viewer-token-crash-test")
+    env.pop("ARMLAB_DATABASE_URL", None)
+    proc = subprocess.Popen([sys.executable, str(HERE / "server_child.py"), str(port), str(tmp_path), ""],
+                            env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)   # its loop process joins this group, so cleanup reaches it
+    base, auth = f"http://127.0.0.1:{port}", {"Authorization": f"Bearer {token}"}
+    try:
+        with httpx.Client(base_url=base, headers=auth, timeout=30) as c:
+            while True:
+                assert proc.poll() is None, proc.stderr.read()
+                try:
+                    if c.get("/api/health").status_code == 200:
+                        break
+                except httpx.TransportError:
+                    time.sleep(0.05)
+            names = ["pd", "zero"]
+            r = None
+            for name in names:
+                r = c.post("/api/experiments", json={"rig": "flexarm-default", "driver": "sim", "controller": name})
+                if r.status_code == 201:
+                    break
+            assert r.status_code == 201, r.text
+            while True:
+                t_req = time.monotonic()
+                (exp,) = c.get("/api/status").json()["experiments"]
+                if (exp["loop"]["cycles"] or 0) >= KILL_AFTER_TICKS:
+                    break
+                time.sleep(0.02)
+        os.kill(proc.pid, signal.SIGKILL)
+        t_kill = time.monotonic()
+        proc.wait(30)
+    finally:
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)   # the web process and the loop process it spawned
+        except ProcessLookupError:
+            pass
+        proc.wait()
+    sid = exp["session_id"]
+    ran_at_most = exp["loop"]["cycles"] + int((t_kill - t_req) * RIG.sampling.rate) + 1
+
+    store = SessionStore.from_url(None, tmp_path)
+    try:
+        assert store.get_session(sid)["end_reason"] is None
+        assert store.mark_unfinished_crashed() == [sid]
+        s = store.get_session(sid)
+        assert s["end_reason"] == "crashed" and s["kind"] == "live" and s["rig"] == "flexarm-default"
+        assert store.verify(sid)["samples"] == s["n_samples"]
+        names, X = store.read_samples(sid)
+        assert names == NAMES
+        m = len(X)
+        print(f"loop ran at most {ran_at_most} cycles, stored {m}")
+        assert m >= ran_at_most - int(RIG.sampling.rate), f"lost more than one second: {ran_at_most - m} ticks"
+        assert np.array_equal(X[:, COL["cycle"]], np.arange(m)) and s["gaps"] == []
+    finally:
+        store.close()

@@ -184,24 +184,24 @@ def test_round_significant_matches_printf():
     assert max(len(repr(float(v)).lstrip("-").replace(".", "").split("e")[0].strip("0")) for v in r) <= 10
 
 
-@pytest.mark.parametrize("fmt", ["csv", "parquet", "mat"])
-def test_download_memory_does_not_grow_with_length(store, fmt, monkeypatch):
+def test_download_memory_does_not_grow_with_length(store, monkeypatch):
     # small blocks, so both sessions span many: what is measured is whether
     # anything accumulates, not the block size (bench/sessions.py measures that)
     for k in ("CSV_BLOCK_ROWS", "PARQUET_ROW_GROUP", "MAT_BLOCK_ROWS"):
         monkeypatch.setattr(export, k, 2048)
     short, long_ = _tiled(store, 40_000), _tiled(store, 200_000)   # 40 s and 200 s at 1 kHz
 
-    def peak(sid):
+    def peak(sid, fmt):
         tracemalloc.start()
-        for _ in export.export(store, sid, fmt)[0]:
-            pass
+        size = sum(len(b) for b in export.export(store, sid, fmt)[0])
         _, top = tracemalloc.get_traced_memory()
         tracemalloc.stop()
-        return top
+        return top, size
 
-    p_short, p_long = peak(short), peak(long_)
-    assert p_long < 1.3 * p_short + 2**20, (p_short, p_long)   # 5x the samples, not 5x the memory
+    for fmt in ("csv", "parquet", "mat"):
+        (p_short, n_short), (p_long, n_long) = peak(short, fmt), peak(long_, fmt)
+        assert n_long > 4 * n_short
+        assert p_long < 1.3 * p_short + 2**20, (fmt, p_short, p_long)   # 5x the samples, not 5x the memory
 
 
 def _tiled(store, n):

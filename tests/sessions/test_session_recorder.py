@@ -3,15 +3,13 @@
 from __future__ import annotations
 
 import threading
-from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from drivers import telemetry
-from sessions.live import recording_factory
 from sessions.recorder import Recorder
-from sessiondata import ARM, live_meta, ticks
+from sessiondata import live_meta, ticks
 
 NAMES = telemetry.names("flexible_arm")
 CYCLE = NAMES.index("cycle")
@@ -162,30 +160,3 @@ def test_bad_use_is_refused(store):
     assert store.get_session(sid)["end_reason"] == "stopped"
     with pytest.raises(RuntimeError, match="closed"):
         rec.append(np.zeros((1, len(NAMES))))
-
-
-class FakeController:
-    def gains(self):
-        return {"K": np.array([[1.0, 2.0]])}
-
-
-def test_live_consumer_records_an_experiment(store):
-    exp = SimpleNamespace(id="abc123", rig_name=ARM.name, rig=ARM, driver="sim", driver_options={"seed": 3},
-                          controller_name="lqr", controller=FakeController(), user=SimpleNamespace(role="operator"),
-                          started_at="2026-05-06T07:08:09+00:00", channels=NAMES, rate_hz=1000.0, session_id=None)
-    consumer = recording_factory(store, software_version="9.9")(exp)
-    assert exp.session_id == consumer.session_id
-    X = ticks("flexible_arm", 0.5)
-    for i in range(0, 500, 20):           # as the server's pump: a block every 20 ms of ticks
-        consumer.on_rows(X[i:i + 20], i, 0)
-        if i == 200:
-            consumer.on_event(X[i, 0], "setpoint", {"theta": 0.5})
-    consumer.on_end("estop", "button")
-    consumer.join(30)
-    s = store.get_session(exp.session_id)
-    assert s["end_reason"] == "estop" and s["rig"] == ARM.name and s["rig_kind"] == "flexible_arm"
-    assert s["controller"] == "lqr" and s["gains"] == {"K": [[1.0, 2.0]]} and s["user"] == "operator"
-    assert s["software_version"] == "9.9" and s["meta"]["experiment"] == "abc123"
-    assert s["started_at"] == "2026-05-06T07:08:09+00:00" and s["rig_digest"]
-    assert np.array_equal(store.read_samples(exp.session_id)[1], X, equal_nan=True)
-    assert [e["kind"] for e in store.events(exp.session_id)] == ["setpoint", "end-detail"]

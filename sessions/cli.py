@@ -1,0 +1,137 @@
+"""``armlab sessions list|export|import``: the session store from the shell.
+
+The store is the server's: ``--database-url`` or ``ARMLAB_DATABASE_URL``
+(PostgreSQL), else the SQLite file ``armlab.db`` in ``--data-dir`` or
+``ARMLAB_DATA_DIR`` (default ``var``, as ``armlab serve``). Heavy imports
+happen inside the commands.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+
+FORMATS = ("csv", "parquet", "mat", "toml")
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    # allow_abbrev=False: else the sub-command's --data reads as an abbreviation of --data-dir
+    p = sub.add_parser("sessions", help="list, export and import recorded sessions", allow_abbrev=False,
+                       description="Recorded and imported sessions in the dashboard's store.")
+    p.add_argument("--data-dir", default=None, help="data folder (default: $ARMLAB_DATA_DIR or ./var)")
+    p.add_argument("--database-url", default=None,
+                   help="SQLAlchemy URL, e.g. postgresql://user@host/db (default: $ARMLAB_DATABASE_URL, "
+                        "else SQLite in the data folder)")
+    ss = p.add_subparsers(dest="sessions_command", metavar="ACTION", required=True)
+
+    ls = ss.add_parser("list", help="sessions, newest first")
+    ls.add_argument("--rig", help="only this rig (name)")
+    ls.add_argument("--kind", choices=("live", "imported", "replay"))
+    ls.add_argument("--since", help="started at or after (ISO 8601 date/time, UTC if no zone)")
+    ls.add_argument("--until", help="started before (ISO 8601)")
+    ls.add_argument("--limit", type=int, default=50)
+    ls.add_argument("--offset", type=int, default=0)
+    ls.add_argument("--json", action="store_true", help="print one JSON object")
+    ls.set_defaults(func=run_list)
+
+    ex = ss.add_parser("export", help="write a session as CSV (spec format), Parquet, MAT or its rig TOML")
+    ex.add_argument("id", help="session id (or a unique prefix)")
+    ex.add_argument("--format", choices=FORMATS, default="csv")
+    ex.add_argument("--out", help="output file (default: the suggested name in the current folder; '-' stdout)")
+    ex.set_defaults(func=run_export)
+
+    im = ss.add_parser("import", help="import a rig TOML and a measurement CSV as a session")
+    im.add_argument("--rig", required=True, help="rig TOML file or built-in rig name")
+    im.add_argument("--data", required=True, help="measurement CSV (spec format)")
+    im.add_argument("--user", default=None, help="who is importing (stored with the session)")
+    im.set_defaults(func=run_import)
+
+
+def _store(args: argparse.Namespace):
+    from sessions.store import SessionStore
+
+    url = args.database_url or os.environ.get("ARMLAB_DATABASE_URL") or None
+    data_dir = args.data_dir or os.environ.get("ARMLAB_DATA_DIR") or "var"
+    return SessionStore.from_url(url, data_dir)
+
+
+def _resolve(store, prefix: str) -> str:
+    from plant.errors import InputError
+    from sessions.store import SessionNotFound
+
+    try:
+        return store.get_session(prefix)["id"]
+    except SessionNotFound:
+        pass
+    ids = store.find_ids(prefix)
+    if len(ids) == 1:
+        return ids[0]
+    if not ids:
+        raise InputError(f"no session {prefix!r}")
+    raise InputError(f"{prefix!r} matches {len(ids)} sessions; give more of the id")
+
+
+def run_list(args: argparse.Namespace) -> int:
+    import json
+
+    store = _store(args)
+    items, total = store.list_sessions(rig=args.rig, kind=args.kind, since=args.since, until=args.until,
+                                       limit=args.limit, offset=args.offset)
+    if args.json:
+        print(json.dumps({"items": items, "total": total}))
+        return 0
+    print(f"{'id':32}  {'kind':8}  {'rig':20}  {'started (UTC)':19}  {'s':>8}  {'samples':>9}  end")
+    for s in items:
+        print(f"{s['id']:32}  {s['kind']:8}  {(s['rig'] or '-')[:20]:20}  {s['started_at'][:19]:19}  "
+              f"{s['duration']:8.1f}  {s['n_samples']:9d}  {s['end_reason'] or 'recording'}")
+    print(f"{len(items)} of {total}")
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    import sys
+
+    from plant.errors import InputError
+    from sessions import export
+
+    store = _store(args)
+    sid = _resolve(store, args.id)
+    try:
+        chunks, _, name = export.export(store, sid, args.format)
+    except export.ExportError as exc:
+        raise InputError(str(exc)) from None
+    out = args.out or name
+    if out == "-":
+        for b in chunks:
+            sys.stdout.buffer.write(b)
+        return 0
+    with open(out, "wb") as f:
+        for b in chunks:
+            f.write(b)
+    print(out, file=sys.stderr)
+    return 0
+
+
+def run_import(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from plant.errors import MeasurementError, RigError
+    from plant.rig import builtin_rig_names, builtin_rig_path
+    from sessions.importer import import_measurement
+
+    rig_path = Path(args.rig)
+    if not rig_path.exists() and args.rig in builtin_rig_names():
+        rig_path = builtin_rig_path(args.rig)
+    try:
+        rig_bytes = rig_path.read_bytes()
+    except OSError as exc:
+        raise RigError("(file)", args.rig, f"cannot be read: {exc.strerror or exc}") from None
+    try:
+        csv_bytes = Path(args.data).read_bytes()
+    except OSError as exc:
+        raise MeasurementError(f"cannot be read: {exc.strerror or exc}", source=args.data) from None
+    store = _store(args)
+    sid = import_measurement(store, rig_bytes, csv_bytes, user=args.user, rig_source=str(rig_path),
+                             csv_source=args.data)
+    print(sid)
+    return 0
