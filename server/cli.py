@@ -45,5 +45,25 @@ def run_serve(args: argparse.Namespace) -> int:
     if not loopback:
         print(f"  WARNING: bound to {settings.host}: anyone who can reach this port and has a token can "
               "command the rigs; tokens travel in clear text without TLS", file=sys.stderr)
-    uvicorn.run(app, host=settings.host, port=settings.port, log_level=args.log_level, ws="websockets")
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level, ws="websockets")
+    uvicorn.Server(config).run(sockets=[listening_socket(settings)])
     return 0
+
+
+def listening_socket(settings):
+    """The server's listening socket, with the per-connection send buffer bounded.
+
+    Accepted connections inherit SO_SNDBUF, so a client that stops reading fills
+    at most that much kernel buffer before its queue on the server overflows and
+    it starts losing frames (seen in ``seq``), instead of lagging by seconds.
+    """
+    import socket
+
+    family = socket.AF_INET6 if ":" in settings.host else socket.AF_INET
+    sock = socket.socket(family, socket.SOCK_STREAM)
+    sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    if settings.stream.send_buffer_kb is not None:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, settings.stream.send_buffer_kb * 1024)
+    sock.bind((settings.host, settings.port))
+    sock.set_inheritable(True)
+    return sock

@@ -106,12 +106,10 @@ def set_realtime(settings: LoopSettings) -> dict[str, Any]:
 def loop_main(cmd_conn, evt_conn) -> None:
     """Entry point of a (warm) loop process: wait for a LoopSpec, run it, exit."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    import numpy  # noqa: F401  (warm imports before the spec arrives)
+    import importlib
 
-    import drivers.registry  # noqa: F401
-    import plant.simulate  # noqa: F401
-    import server.loop  # noqa: F401
-
+    for mod in ("numpy", "drivers.registry", "drivers.sim", "drivers.canopen", "plant.simulate", "server.loop"):
+        importlib.import_module(mod)   # warm, before the spec arrives
     _warm_kernels()
     try:
         spec = cmd_conn.recv()

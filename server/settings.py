@@ -37,6 +37,9 @@ class StreamSettings(BaseModel):
 
     interval_ms: float = Field(20.0, ge=5, le=33, description="one message per client this often (>= 30 msg/s)")
     queue_messages: int = Field(16, ge=1, le=1000, description="per-client backlog before messages are dropped")
+    send_buffer_kb: int | None = Field(256, ge=4, le=65536,
+                                       description="kernel send buffer per connection (None: the OS's autotuning, "
+                                                   "up to megabytes, i.e. seconds of lag before a slow client drops)")
 
 
 class Settings(BaseSettings):
