@@ -15,7 +15,7 @@ its length:
     in every sample (no estimator …) is left out and named in ``#
     omitted_columns``, since the format has no missing values.
 ``parquet``
-    one float64 column per channel, a row group per 65 536 samples, snappy; the
+    one float64 column per channel, a row group per 32 768 samples, snappy; the
     session's metadata, events and rig TOML in the schema metadata (keys
     ``armlab.session``, ``armlab.events``, ``armlab.rig_toml``).
 ``mat``
@@ -52,8 +52,8 @@ FORMATS = {
     "toml": ("application/toml; charset=utf-8", "toml"),
 }
 CSV_BLOCK_ROWS = 16384
-PARQUET_ROW_GROUP = 65536
-MAT_BLOCK_ROWS = 65536
+PARQUET_ROW_GROUP = 32768
+MAT_BLOCK_ROWS = 16384
 
 ARM_SPEC = ("torque", "theta", "theta_dot")
 SCARA_SPEC = ("tau1", "tau2", "f3", "theta1", "theta2", "d3", "theta1_dot", "theta2_dot", "d3_dot")
@@ -227,29 +227,36 @@ def _prefetch(it: Iterator[Any], depth: int) -> Iterator[Any]:
 
 
 # --------------------------------------------------------------------------- CSV
+_P10 = 10.0 ** np.arange(23)   # exact powers of ten
+
+
 def round_significant(x: np.ndarray, digits: int) -> np.ndarray:
     """Round to ``digits`` significant decimal digits (a new array, any shape).
 
     The shortest round-trip text of the result has at most ``digits`` digits:
     m / 10**k with m and 10**k exact doubles is the double nearest the decimal
     m·10⁻ᵏ (IEEE division rounds correctly). This is a vectorised
-    ``float(f"{x:.{digits}g}")``; the rare values where 10**k is no longer
-    exact (|k| > 22: below ~1e-13 or above ~1e32) take that slow path.
+    ``float(f"{x:.{digits}g}")``; the rare values where 10**k is no exact
+    double or k < 0 (|x| below ~1e-13 or of ``digits`` integer digits and
+    more) take that slow path.
     """
     x = np.asarray(x, dtype=np.float64)
-    out = x.copy()
     ax = np.abs(x)
-    ok = (ax > 0) & (ax < np.inf)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        k = (digits - 1 - np.floor(np.log10(np.where(ok, ax, 1.0)))).astype(np.int64)
-    exact = np.abs(k) <= 22
-    p = 10.0 ** np.where(exact, np.abs(k), 0)
-    with np.errstate(over="ignore", invalid="ignore"):
-        r = np.where(k >= 0, np.rint(x * p) / p, np.rint(x / p) * p)
-    fast = ok & exact
-    out[fast] = r[fast]
-    for i in zip(*np.nonzero(ok & ~exact)):
-        out[i] = float(f"{x[i]:.{digits}g}")
+    ok = np.isfinite(x) & (ax > 0)
+    np.copyto(ax, 1.0, where=~ok)
+    e = np.floor(np.log10(ax, out=ax), out=ax)
+    k = (digits - 1) - e.astype(np.int64)
+    fast = ok & (k >= 0) & (k <= 22)
+    np.clip(k, 0, 22, out=k)
+    p = _P10[k]
+    r = np.multiply(x, p)
+    np.rint(r, out=r)
+    r /= p
+    out = np.where(fast, r, x)
+    rest = ok & ~fast
+    if rest.any():
+        for i in zip(*np.nonzero(rest)):
+            out[i] = float(f"{x[i]:.{digits}g}")
     return out
 
 
