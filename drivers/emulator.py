@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from drivers import canopen_map as cm
+from drivers.sim import warm_stepper
 from plant.rig import Rig
 
 log = logging.getLogger(__name__)
@@ -215,6 +216,7 @@ class CanEmulator:
         n_g = len(rig.gauges.positions) if rig.kind == "flexible_arm" else 3
         self.map = cm.load_map(map_file, rig.kind, n_g)
         self.stepper = Stepper(rig, effects, rng=np.random.default_rng(seed), noise=noise)
+        warm_stepper(rig, effects, noise)   # compile/load the kernels now, not on the first SYNC
         self.inputs, self.outputs = cm.required_signals(rig.kind, n_g)
         self.u = np.zeros(len(self.inputs))
         self.syncs = 0
@@ -328,6 +330,8 @@ class CanEmulator:
         if self.rig.kind == "flexible_arm":
             values["motor_velocity"] = values["theta_dot"]
         net = self._network
+        if net is None:   # stopping
+            return
         for dev in self._devices:
             if not dev.operational:
                 continue

@@ -22,6 +22,15 @@ from drivers.base import Command, Driver, DriverError, DriverOptions, Health, Me
 from plant.rig import Rig
 
 
+def warm_stepper(rig: Rig, effects, noise: bool) -> None:
+    """Run a throw-away plant for one sample so its compiled kernels (numba) are loaded."""
+    from plant.simulate import Stepper
+
+    st = Stepper(rig, effects, rng=np.random.default_rng(0), noise=noise)
+    st.measure()
+    st.apply(0.0 if rig.kind == "flexible_arm" else np.zeros(3))
+
+
 class SimOptions(DriverOptions):
     seed: int | None = Field(None, ge=0, description="noise seed (None: a fresh one each run)")
     noise: bool = Field(True, description="apply the spec's sensor models (quantisation, white noise)")
@@ -53,8 +62,7 @@ class SimDriver(Driver):
 
         self._stepper = Stepper(self.rig, self.options.effects, rng=np.random.default_rng(self.options.seed),
                                 noise=self.options.noise)
-        # compile/warm the kernels before the first real cycle
-        self._stepper.measure()
+        warm_stepper(self.rig, self.options.effects, self.options.noise)   # kernels loaded before cycle 0
 
     def _close(self) -> None:
         self._stepper = None

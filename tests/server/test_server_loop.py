@@ -67,7 +67,7 @@ class FakeDriver(Driver):
 def runner(rig=ARM, driver=None, controller=None, clock=None, **kw):
     clock = clock or FakeClock()
     driver = driver or make_driver("sim", rig, {"seed": 1}).open()
-    ctl = controller or standin.make_controller("pd", rig)
+    ctl = controller or standin.make_controller("pd" if rig.kind == "flexible_arm" else "pid", rig)
     ticks = Ticks()
     return LoopRunner(driver, ctl, rig.sampling.period, clock, rig=rig, ring=ticks, **kw), clock, ticks
 
