@@ -40,7 +40,7 @@ import sqlalchemy as sa
 
 from sessions import chunks as codec
 from sessions.tables import (ANALYSES, CHILDREN, CHUNKS, EVENTS, GAPS, KINDS, SESSIONS, clean, dumps, gap_row,
-                             iso, metadata, now, num, sqlite_pragmas, to_utc)
+                             iso, metadata, now, num, rig_kind_of, row_dict, sqlite_pragmas, to_utc)
 
 _COLUMNS = ("kind", "rig", "rig_kind", "rig_digest", "rig_toml", "driver", "driver_options", "controller",
             "gains", "user", "software_version", "started_at", "ended_at", "end_reason", "channels", "rate_hz")
@@ -117,7 +117,7 @@ class SessionStore:
         if row.get("ended_at"):
             row["ended_at"] = to_utc(row["ended_at"])
         if "rig_kind" not in row and row.get("rig_toml"):
-            row["rig_kind"] = _rig_kind(row["rig_toml"])
+            row["rig_kind"] = rig_kind_of(row["rig_toml"])
         if row.get("channels") is not None:
             row["channels"] = [str(c) for c in row["channels"]]
         for k in ("driver_options", "gains"):
@@ -177,7 +177,7 @@ class SessionStore:
             r = c.execute(sa.select(SESSIONS).where(SESSIONS.c.id == session_id)).first()
             if r is None:
                 raise SessionNotFound(session_id)
-            out = _row(r)
+            out = row_dict(r)
             out["gaps"] = [dict(g._mapping) for g in c.execute(
                 sa.select(GAPS.c.t_from, GAPS.c.t_to, GAPS.c.cycle_from, GAPS.c.cycle_to, GAPS.c.samples_lost,
                           GAPS.c.reason).where(GAPS.c.session_id == session_id).order_by(GAPS.c.id))]
@@ -209,7 +209,7 @@ class SessionStore:
             rows = c.execute(sa.select(*_SUMMARY).where(where)
                              .order_by(SESSIONS.c.started_at.desc(), SESSIONS.c.id)
                              .limit(max(0, int(limit))).offset(max(0, int(offset)))).all()
-        return [_row(r) for r in rows], int(total)
+        return [row_dict(r) for r in rows], int(total)
 
     def find_ids(self, prefix: str, limit: int = 10) -> list[str]:
         """Ids starting with ``prefix`` (hex digits only), for the CLI's short ids."""
@@ -403,25 +403,3 @@ def _write_batch(conn: sa.Connection, session_id: str, blocks, gaps, events) -> 
     if events:
         conn.execute(EVENTS.insert(), [{"session_id": session_id, "t": num(t), "kind": str(k),
                                         "payload": clean(p)} for t, k, p in events])
-
-
-# --------------------------------------------------------------------------- helpers
-def _row(r) -> dict[str, Any]:
-    out = dict(r._mapping)
-    for k in ("started_at", "ended_at"):
-        if k in out:
-            out[k] = iso(out[k])
-    if out.get("t_first") is not None and out.get("t_last") is not None:
-        out["duration"] = out["t_last"] - out["t_first"]
-    else:
-        out["duration"] = 0.0
-    return out
-
-
-def _rig_kind(toml_text: str) -> str | None:
-    import tomllib
-    try:
-        return str(tomllib.loads(toml_text).get("rig", {}).get("kind")) or None
-    except (tomllib.TOMLDecodeError, AttributeError):
-        return None
-

@@ -159,3 +159,27 @@ def clean(o: Any) -> Any:
 
 def dumps(o: Any) -> str:
     return json.dumps(clean(o), allow_nan=False)
+
+
+def row_dict(r) -> dict[str, Any]:
+    """A ``sessions`` row as a dict: dates as ISO text, ``duration`` (s) added."""
+    out = dict(r._mapping)
+    for k in ("started_at", "ended_at"):
+        if k in out:
+            out[k] = iso(out[k])
+    if out.get("t_first") is not None and out.get("t_last") is not None:
+        out["duration"] = out["t_last"] - out["t_first"]
+    else:
+        out["duration"] = 0.0
+    return out
+
+
+def rig_kind_of(toml_text: str) -> str | None:
+    """``rig.kind`` of a rig TOML text, or None when it cannot be read."""
+    import tomllib
+
+    try:
+        kind = tomllib.loads(toml_text).get("rig", {}).get("kind")
+        return str(kind) if kind else None
+    except (tomllib.TOMLDecodeError, AttributeError):
+        return None

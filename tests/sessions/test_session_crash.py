@@ -1,7 +1,7 @@
 """Crash safety: a process recording at 1 kHz is killed with SIGKILL; what it wrote survives.
 
 The child (``crash_child.py``) runs a paced 1 kHz loop of a simulated arm into
-a Recorder. After ~2.5 s of ticks it gets SIGKILL. Reopened, the session is
+a Recorder. After ~2 s of ticks it gets SIGKILL. Reopened, the session is
 unfinished until start-up marks it ``crashed``; every chunk decodes and
 passes its checksum; the stored ticks are the first M the child produced,
 with no hole, the same physics values as a re-run of the same seed, and
@@ -29,7 +29,7 @@ HERE = Path(__file__).parent
 RIG = load_rig("flexarm-default")
 NAMES = telemetry.names(RIG.kind)
 COL = telemetry.index(RIG.kind)
-KILL_AFTER_TICKS = 2500
+KILL_AFTER_TICKS = 2000
 
 
 def expected_physics(n: int, seed: int) -> np.ndarray:

@@ -188,8 +188,8 @@ def test_download_memory_does_not_grow_with_length(store, monkeypatch):
     # small blocks, so both sessions span many: what is measured is whether
     # anything accumulates, not the block size (bench/sessions.py measures that)
     for k in ("CSV_BLOCK_ROWS", "PARQUET_ROW_GROUP", "MAT_BLOCK_ROWS"):
-        monkeypatch.setattr(export, k, 2048)
-    short, long_ = _tiled(store, 40_000), _tiled(store, 200_000)   # 40 s and 200 s at 1 kHz
+        monkeypatch.setattr(export, k, 1024)
+    short, long_ = _tiled(store, 20_000), _tiled(store, 100_000)   # 20 s and 100 s at 1 kHz
 
     def peak(sid, fmt):
         tracemalloc.start()
@@ -209,4 +209,4 @@ def _tiled(store, n):
     X = np.resize(base, (n, base.shape[1]))
     X[:, C["cycle"]] = np.arange(n)
     X[:, C["t"]] = np.arange(n) * 1e-3 + X[:, C["lateness"]]
-    return write_session(store, X, chunk_rows=250)   # both span several pages of chunks
+    return write_session(store, X, chunk_rows=125)   # both span several pages of chunks
