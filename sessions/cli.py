@@ -74,9 +74,14 @@ def _resolve(store, prefix: str) -> str:
 def run_list(args: argparse.Namespace) -> int:
     import json
 
+    from plant.errors import InputError
+
     store = _store(args)
-    items, total = store.list_sessions(rig=args.rig, kind=args.kind, since=args.since, until=args.until,
-                                       limit=args.limit, offset=args.offset)
+    try:
+        items, total = store.list_sessions(rig=args.rig, kind=args.kind, since=args.since, until=args.until,
+                                           limit=args.limit, offset=args.offset)
+    except ValueError as exc:   # --since/--until that are no ISO dates
+        raise InputError(str(exc)) from None
     if args.json:
         print(json.dumps({"items": items, "total": total}))
         return 0

@@ -66,6 +66,9 @@ class Recorder:
     max_queue_chunks : chunks handed to the writer and not yet committed
     flush_seconds : hand over a partly filled chunk after this long (wall clock)
     codec : chunk codec (:mod:`sessions.chunks`)
+
+    ``append`` belongs to one thread (the one feeding ticks); ``event`` and
+    ``gap`` may be called from any thread.
     """
 
     def __init__(self, store: SessionStore, session_id: str, channels: list[str], chunk_seconds: float = 0.1,

@@ -63,5 +63,7 @@ def test_errors_are_one_line_and_exit_2(argv, tmp_path, capsys):
     assert "cannot be read" in capsys.readouterr().err
     assert main(argv + ["export", "f" * 32]) == 2
     assert "no session" in capsys.readouterr().err
+    assert main(argv + ["list", "--since", "yesterday"]) == 2
+    assert "not an ISO 8601" in capsys.readouterr().err
     assert main(argv + ["list", "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["total"] == 0      # nothing half-imported
