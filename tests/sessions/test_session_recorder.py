@@ -160,3 +160,36 @@ def test_bad_use_is_refused(store):
     assert store.get_session(sid)["end_reason"] == "stopped"
     with pytest.raises(RuntimeError, match="closed"):
         rec.append(np.zeros((1, len(NAMES))))
+
+
+def test_concurrent_recorders_and_requests_share_one_store(store):
+    """Two experiments recording at once while requests create, annotate and read sessions."""
+    X = ticks("flexible_arm", 2.0)
+    sids = [store.create_session(live_meta()) for _ in range(2)]
+    recs = [Recorder(store, sid, NAMES, max_queue_chunks=1000).start() for sid in sids]
+
+    def feed(rec):
+        for i in range(0, len(X), 10):
+            rec.append(X[i:i + 10])
+
+    threads = [threading.Thread(target=feed, args=(r,)) for r in recs]
+    for t in threads:
+        t.start()
+    others = []
+    for k in range(20):                       # meanwhile: what REST requests do
+        sid = store.create_session(live_meta())
+        store.set_channels(sid, NAMES, 1000.0)
+        store.add_event(sids[k % 2], float(k), "note", {"k": k})
+        store.list_sessions(limit=5)
+        store.read_samples(sids[k % 2])
+        store.close_session(sid, "stopped")
+        others.append(sid)
+    for t in threads:
+        t.join()
+    for r in recs:
+        r.close("stopped")
+    for r, sid in zip(recs, sids):
+        assert r.stats.write_errors == 0 and r.stats.dropped == 0
+        assert np.array_equal(store.read_samples(sid)[1], X, equal_nan=True)
+        assert len(store.events(sid)) == 10
+    assert store.list_sessions()[1] == 22
