@@ -18,9 +18,11 @@ def channel() -> str:
     return f"armlab-srv-{os.getpid()}-{next(_channels)}"
 
 
-@pytest.fixture(scope="module")
+@pytest.fixture(scope="session")
 def client(tmp_path_factory):
-    """One app (sim rigs, no recording) shared by a test module; the lifespan runs."""
+    """One app (sim rigs, no recording) shared by the server tests; the lifespan runs.
+
+    Tests leave it as they found it: nothing running, the E-stop released."""
     from fastapi.testclient import TestClient
 
     from server.app import create_app

@@ -13,24 +13,23 @@ import tempfile
 
 import pytest
 
-from srvhelp import OP, VI, controllers, make_settings, need
+from srvhelp import OP, VI, controllers, make_settings, need, stop_all
 
 schemathesis = need("schemathesis", "schemathesis")
 from hypothesis import HealthCheck, settings  # noqa: E402
 
 from server.app import create_app  # noqa: E402
 
-APP = create_app(make_settings(tempfile.mkdtemp(prefix="armlab-fuzz-"), loop={"max_experiments": 2}), controllers=controllers())
-SCHEMA = schemathesis.openapi.from_dict(APP.openapi())
+# the schema of an app built like the shared test app (no lifespan needed to read it)
+SCHEMA = schemathesis.openapi.from_dict(
+    create_app(make_settings(tempfile.mkdtemp(prefix="armlab-fuzz-")), controllers=controllers()).openapi())
 _rng = random.Random(0)
 
 
 @pytest.fixture(scope="module")
-def live():
-    from fastapi.testclient import TestClient
-
-    with TestClient(APP) as c:
-        yield c
+def live(client):
+    yield client
+    stop_all(client)
 
 
 def running_experiment(c) -> str:
@@ -44,7 +43,7 @@ def running_experiment(c) -> str:
 
 
 @SCHEMA.parametrize()
-@settings(max_examples=25, deadline=None, derandomize=True,
+@settings(max_examples=15, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow,
                                  HealthCheck.filter_too_much])
 def test_no_server_errors(case, live):

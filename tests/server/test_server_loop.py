@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import standin
@@ -257,8 +259,13 @@ def test_canopen_watchdog_zero_torque_within_five_cycles(channel):
         while r.run_once():
             clock.sleep_until(r.deadline)
         assert r.stop_reason == "driver-timeout"
-        zero = [s for s, sig, v in emu.commands if s >= silent_at and v == 0.0]
-        assert zero and zero[0] - silent_at <= 5
+        last_sync = emu.syncs
+        deadline = time.monotonic() + 5      # the emulator's thread logs the final RPDO
+        while not any(s == last_sync for s, _, _ in emu.commands) and time.monotonic() < deadline:
+            time.sleep(0.005)
+        after = [(s, v) for s, sig, v in emu.commands if s > silent_at]
+        assert after and after[-1][1] == 0.0 and after[-1][0] - silent_at <= 5
+        assert all(v != 0.0 for s, v in after[:-1]), "the zero comes from the watchdog, not before"
         assert ticks.col("flexible_arm", "torque")[-1] == 0.0
     finally:
         drv.close()
