@@ -2,7 +2,7 @@
 
 Lifespan, opened in this order and closed in the mirror order::
 
-    session store (mark sessions left open by a crash as 'crashed')
+    session store (mark sessions left open by a crash as 'crashed'); /api/sessions uses it
     experiment manager (a warm loop process; per-experiment tick consumers)
     ── serving ──
     experiment manager: every running experiment stopped ('stopped'), loops joined
@@ -75,6 +75,28 @@ def _safe(o: Any) -> Any:
     return str(o)
 
 
+class StoreHandle:
+    """Stands in for the session store until the lifespan has opened it.
+
+    The sessions router is built (and its routes listed in the OpenAPI schema)
+    when the app is; the store is opened by the lifespan. Attribute access is
+    forwarded to ``app.state.store``.
+    """
+
+    def __init__(self, app: FastAPI):
+        self._app = app
+
+    def __getattr__(self, name: str) -> Any:
+        store = getattr(self._app.state, "store", None)
+        if store is None:
+            raise RuntimeError("the session store is not open (outside the app's lifespan)")
+        return getattr(store, name)
+
+
+def sessions_available() -> bool:
+    return all(importlib.util.find_spec(m) is not None for m in ("sessions.store", "sessions.recorder"))
+
+
 def _controllers_module(controllers: Any) -> Any:
     if controllers is not None:
         return controllers
@@ -103,16 +125,17 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         from server.stream import TelemetryHub
 
         store = recordings = None
-        if settings.record_sessions and importlib.util.find_spec("sessions.recorder") is not None:
+        if sessions_available():
             from sessions.store import SessionStore
-
-            from server.recording import Recordings
 
             store = SessionStore.from_url(settings.database_url, settings.data_dir)
             crashed = store.mark_unfinished_crashed()
             if crashed:
                 log.warning("%d session(s) left open by a previous run marked 'crashed'", len(crashed))
-            recordings = Recordings(store)
+            if settings.record_sessions:
+                from server.recording import Recordings
+
+                recordings = Recordings(store)
         app.state.store = store
 
         def hub(exp: Any) -> TelemetryHub:
@@ -126,8 +149,10 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
             yield
         finally:
             await manager.close()
-            if store is not None:
+            if recordings is not None:
                 recordings.join()
+            if store is not None:
+                app.state.store = None
                 store.close()
 
     app = FastAPI(title="armlab lab server", version=__version__, lifespan=lifespan,
@@ -160,6 +185,14 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
 
     for r in (status.router, rigs.router, drivers.router, experiments.router, estop.router, telemetry.router):
         app.include_router(r)
+    app.state.store = None
+    if sessions_available() and importlib.util.find_spec("sessions.api") is not None:
+        from sessions.api import make_router
+
+        from server.auth import require_operator, require_viewer
+
+        app.include_router(make_router(StoreHandle(app), require_viewer, require_operator,
+                                       software_version=__version__))
 
     frontend = settings.frontend_dir or REPO_FRONTEND
     if (frontend / "index.html").is_file():

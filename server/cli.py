@@ -45,7 +45,8 @@ def run_serve(args: argparse.Namespace) -> int:
     if not loopback:
         print(f"  WARNING: bound to {settings.host}: anyone who can reach this port and has a token can "
               "command the rigs; tokens travel in clear text without TLS", file=sys.stderr)
-    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level, ws="websockets")
+    config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level,
+                            ws="websockets-sansio")
     uvicorn.Server(config).run(sockets=[listening_socket(settings)])
     return 0
 

@@ -1,6 +1,9 @@
-"""``/ws/telemetry?experiment=ID``: live ticks as JSON (format: :mod:`server.stream`).
+"""``/ws/telemetry?experiment=ID``: live ticks as JSON (format: :mod:`server.stream`);
+``/ws/telemetry?session=ID``: a recorded session replayed in the same format
+(:func:`sessions.replay.serve_replay`: ``speed`` 0.25–8, and the client may send
+``{"speed": 2}``, ``{"pause": true}``, ``{"seek": 12.5}``).
 
-Query parameters: ``experiment`` (required), ``decimate`` (every N-th cycle,
+Query parameters: ``experiment`` or ``session``, ``decimate`` (every N-th cycle,
 1 = full rate), ``channels`` (comma-separated subset, default all), ``token``
 (or the ``armlab_token`` cookie). A missing or wrong token refuses the
 handshake (HTTP 403); an unknown experiment or bad parameter is reported in an
@@ -27,6 +30,9 @@ async def telemetry_ws(ws: WebSocket) -> None:
         return
     await ws.accept()
     q = ws.query_params
+    if "session" in q and "experiment" not in q:
+        await _replay(ws, q)
+        return
     manager = ws.app.state.manager
     exp = manager.experiments.get(q.get("experiment", ""))
     if exp is None or getattr(exp, "hub", None) is None:
@@ -50,6 +56,29 @@ async def telemetry_ws(ws: WebSocket) -> None:
     else:
         channels = tuple(names)
     await serve_client(ws, exp.hub, decimate, channels)
+
+
+async def _replay(ws: WebSocket, q) -> None:
+    store = ws.app.state.store
+    if store is None:
+        await _refuse(ws, 4404, "replay needs the session store (the sessions package is not installed)")
+        return
+    from sessions.replay import serve_replay
+    from sessions.store import SessionNotFound
+
+    try:
+        speed = float(q.get("speed", "1"))
+        decimate = int(q.get("decimate", "1"))
+    except ValueError:
+        await _refuse(ws, 4422, f"speed = {q.get('speed')!r}, decimate = {q.get('decimate')!r}: must be numbers")
+        return
+    channels = [c.strip() for c in q["channels"].split(",") if c.strip()] if q.get("channels") else None
+    try:
+        await serve_replay(ws, store, q["session"], speed=speed, decimate=decimate, channels=channels)
+    except SessionNotFound:
+        await _refuse(ws, 4404, f"session = {q['session']!r}: no such session")
+    except ValueError as exc:
+        await _refuse(ws, 4422, str(exc))
 
 
 async def _refuse(ws: WebSocket, code: int, detail: str) -> None:

@@ -28,7 +28,7 @@ VI = {"Authorization": f"Bearer {VIEWER}"}
 def make_settings(data_dir, **kw):
     from server.settings import Settings
 
-    kw.setdefault("record_sessions", False)
+    kw.setdefault("record_sessions", True)
     return Settings(operator_token=OPERATOR, viewer_token=VIEWER, data_dir=data_dir, **kw)
 
 

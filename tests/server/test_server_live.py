@@ -37,7 +37,7 @@ def server(tmp_path_factory):
                              stream={"queue_messages": 4})
     port = settings.port
     app = create_app(settings, controllers=controllers())
-    srv = uvicorn.Server(uvicorn.Config(app, log_level="warning", ws="websockets"))
+    srv = uvicorn.Server(uvicorn.Config(app, log_level="warning", ws="websockets-sansio"))
     th = threading.Thread(target=srv.run, kwargs={"sockets": [listening_socket(settings)]}, daemon=True)
     th.start()
     deadline = time.monotonic() + 20
