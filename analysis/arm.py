@@ -30,6 +30,7 @@ from plant.rig import FlexArmRig, ModelOptions
 
 HORIZON_S = 0.2  # prediction window: ~2 periods of the first hub-free mode
 BURN_S = 0.3     # filter start-up, not scored
+INIT_S = 0.3     # span of the least-squares initial state
 
 
 TERMS = {
@@ -79,6 +80,13 @@ class Evaluation:
     innov: np.ndarray
     states: np.ndarray
     truth: ArmTruth
+
+
+def _pad(offsets: np.ndarray, ny: int) -> np.ndarray:
+    """Output offsets as a row over all outputs (θ and θ̇ have none)."""
+    out = np.zeros(ny)
+    out[ny - offsets.shape[0]:] = offsets
+    return out[None, :]
 
 
 def _q(v: float) -> float:
@@ -132,14 +140,32 @@ class ArmFamily:
         return out[:, 0].copy()
 
     def initial_state(self, plant: ak.ArmPlant, U: np.ndarray) -> np.ndarray:
-        y = self.Y[0]
-        q = strain_inverse(plant.model.C_eps).pinv @ y[2:] if plant.model.C_eps.shape[0] >= plant.model.n_modes \
-            else np.zeros(plant.model.n_modes)
-        x0 = plant.initial_state(theta=y[0], theta_dot=y[1], q=q)
-        i_tau, i_u = int(plant.params.ip[ak.I_TAU]), int(plant.params.ip[ak.I_U])
-        x0[i_tau] = U[0]
-        x0[i_u] = U[0]
-        return x0
+        """x̂(0) by least squares over the first samples (as MATLAB's ``findstates``).
+
+        The filter is deliberately slow (it must not hide model errors), so it
+        cannot be left to recover from a poor start — a record may begin in
+        motion, and one tach sample is noisy. With the linear part (A, B, C) of
+        the plant, y(k) − offsets = C Aᵏ x₀ + (forced response), stacked over
+        ``INIT_S`` seconds and weighted by the channel scales, gives x₀.
+        """
+        A, B, C, _ = arm_linear_system(plant)
+        iu = int(plant.params.ip[ak.I_U])
+        offsets = plant.params.offsets
+        K = max(20, min(int(INIT_S / self.data.h), self.data.n // 4))
+        w = 1.0 / self.data.scale
+        rows = np.empty((K, C.shape[0], A.shape[0]))
+        forced = np.empty((K, C.shape[0]))
+        Ak = np.eye(A.shape[0])
+        xf = np.zeros(A.shape[0])
+        for k in range(K):
+            rows[k] = C @ Ak
+            forced[k] = C @ xf
+            Ak = A @ Ak
+            xf = A @ xf + B * U[k]
+        O = (rows * w[None, :, None]).reshape(-1, A.shape[0])
+        rhs = ((self.Y[:K] - _pad(offsets, C.shape[0]) - forced) * w).ravel()
+        x, *_ = np.linalg.lstsq(O, rhs, rcond=None)
+        return np.insert(x, iu, U[0])
 
     def gain(self, plant: ak.ArmPlant) -> np.ndarray:
         """Steady-state filter gain of the plant's linear part (cached on a coarse grid).

@@ -12,7 +12,11 @@
    at least ``MIN_HALF_GAIN`` in *each half* of the record (a spurious
    effect that fits a transient in one half does not help the other), and
    only while the current error is clearly above the noise floor. Then
-   screening starts again on top of the new model.
+   screening starts again on top of the new model. Bending modes beyond the
+   model (``LAST_RESORT``) are added only when nothing else is significant:
+   every real beam has them, and where sharp torque changes excite them they
+   can dominate the error without changing the physics in the model's band,
+   so they are reported after the effects that do.
 5. Backward check and a joint refit of everything selected.
 
 An evaluation is one filter-and-predict pass over the record (a few tens of
@@ -39,6 +43,9 @@ MIN_HALF_GAIN = 0.05   # in each half of the record
 NOISE_MARGIN = 1.6     # the current cost must exceed this × the noise floor
 FULL_FITS_FIRST = 4    # leaders fitted fully in the first round
 FULL_FITS_LATER = 2
+LAST_RESORT = ("extra_mode",)
+LAST_RESORT_GAIN = 0.5    # modes beyond the model must remove half the error …
+LAST_RESORT_MARGIN = 3.0  # … of an error well above the noise (truncation is not an effect)
 
 Progress = Callable[[float, str], None]
 
@@ -92,7 +99,12 @@ class Engine:
         return ev
 
     def evaluate_many(self, sets: list[list[Effect]]) -> list:
-        return list(self.pool.map(self.evaluate, sets))
+        """Several runs, one after the other (parallelism is per candidate: ``map``)."""
+        return [self.evaluate(s) for s in sets]
+
+    def map(self, fn, items) -> list:
+        """Apply ``fn`` to candidates in parallel (the kernels release the GIL)."""
+        return list(self.pool.map(fn, items))
 
 
 # --------------------------------------------------------------------------- fitting one effect
@@ -250,13 +262,19 @@ def finalize(fit: Fit, ctx: Context) -> Fit:
     return fit
 
 
-def significant(cur, new, noise_floor: float) -> bool:
-    """Is ``new`` a significant improvement over ``cur`` (module docstring, step 4)?"""
-    if cur.cost <= NOISE_MARGIN * noise_floor:
+def significant(cur, new, noise_floor: float, effect: str | None = None) -> bool:
+    """Is ``new`` a significant improvement over ``cur`` (module docstring, step 4)?
+
+    Modes beyond the model (``LAST_RESORT``) must clear a higher bar: an
+    assumed-modes model always misses a little root strain that higher modes
+    would add (truncation); only a mode that is clearly excited counts.
+    """
+    last = effect in LAST_RESORT
+    if cur.cost <= (LAST_RESORT_MARGIN if last else NOISE_MARGIN) * noise_floor:
         return False
     gain = (cur.cost - new.cost) / cur.cost
     half = (cur.cost_halves - new.cost_halves) / np.maximum(cur.cost_halves, 1e-300)
-    return bool(gain >= MIN_GAIN and np.min(half) >= MIN_HALF_GAIN)
+    return bool(gain >= (LAST_RESORT_GAIN if last else MIN_GAIN) and np.min(half) >= MIN_HALF_GAIN)
 
 
 def error_reduction(base_cost: float, cost: float) -> float:
@@ -292,15 +310,15 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     ctx = make_context(family, base_ev, windows_fn)
     prog(0.15, f"screening {len(sigs)} effects")
     first = _screen_round(engine, [], sigs, ctx, base_ev, FULL_FITS_FIRST, 0.15, 0.6)
-    alone = {f.sig.id: significant(base_ev, f.evaluation, noise_floor) for f in first}
+    alone = {f.sig.id: significant(base_ev, f.evaluation, noise_floor, f.sig.id) for f in first}
 
     selected: list[Fit] = []
     ladder = [("nominal", base_ev)]
     cur = base_ev
-    best = first[0] if first else None
+    best = _pick(first, base_ev, noise_floor)
     remaining = [s for s in sigs]
     rnd = 1
-    while best is not None and significant(cur, best.evaluation, noise_floor):
+    while best is not None and significant(cur, best.evaluation, noise_floor, best.sig.id):
         selected.append(best)
         remaining = [s for s in remaining if s.id != best.sig.id]
         selected = _joint_refit(engine, selected, ctx)
@@ -311,7 +329,7 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
             break
         ctx_r = make_context(family, cur, windows_fn)
         fits = _screen_round(engine, [f.effect for f in selected], remaining, ctx_r, cur, FULL_FITS_LATER, None, None)
-        best = fits[0] if fits else None
+        best = _pick(fits, cur, noise_floor)
         rnd += 1
     selected = _backward(engine, selected, ctx, noise_floor)
     final = engine.evaluate([f.effect for f in selected]) if selected else base_ev
@@ -324,16 +342,30 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     return Discovery(base_ev, first, alone, selected, ladder, final, noise_floor, engine.evaluations)
 
 
+def _pick(fits: list[Fit], cur, noise_floor: float) -> Fit | None:
+    """The candidate to add next: the best significant one, last-resort effects only if alone."""
+    if not fits:
+        return None
+    sig = [f for f in fits if significant(cur, f.evaluation, noise_floor, f.sig.id)]
+    physical = [f for f in sig if f.sig.id not in LAST_RESORT]
+    if physical:
+        return physical[0]
+    return sig[0] if sig else fits[0]
+
+
 def _screen_round(engine, base, sigs, ctx, cur, n_full, p0, p1) -> list[Fit]:
-    fits = [finalize(screen(engine, base, s, ctx, cur.residual), ctx) for s in sigs]
+    fits = engine.map(lambda s: finalize(screen(engine, base, s, ctx, cur.residual), ctx), sigs)
     fits.sort(key=lambda f: f.cost)
-    out = []
-    for i, f in enumerate(fits):
-        if i < n_full:
-            f = finalize(refine(engine, base, f, ctx, cur.residual), ctx)
-            if p0 is not None:
-                engine.progress(p0 + (p1 - p0) * (i + 1) / n_full, f"fitted {f.sig.id}")
-        out.append(f)
+    done = [0]
+
+    def full(f: Fit) -> Fit:
+        f = finalize(refine(engine, base, f, ctx, cur.residual), ctx)
+        done[0] += 1
+        if p0 is not None:
+            engine.progress(p0 + (p1 - p0) * done[0] / n_full, f"fitted {f.sig.id}")
+        return f
+
+    out = engine.map(full, fits[:n_full]) + fits[n_full:]
     out.sort(key=lambda f: f.cost)
     return out
 
@@ -359,7 +391,7 @@ def _backward(engine, selected: list[Fit], ctx, noise_floor) -> list[Fit]:
         full = engine.evaluate([f.effect for f in selected])
         for i, f in enumerate(selected):
             without = engine.evaluate([g.effect for j, g in enumerate(selected) if j != i])
-            if not significant(without, full, noise_floor):
+            if not significant(without, full, noise_floor, f.sig.id):
                 selected = [g for j, g in enumerate(selected) if j != i]
                 changed = True
                 break

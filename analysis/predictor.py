@@ -30,7 +30,30 @@ from plant.scara.kernel import step as scara_step
 # --------------------------------------------------------------------------- arm kernels
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, _nrt=False)
+def _filter_predict(P, K, x, xp, wk, wk2, yh, yp, U, Y, horizon, burn, pred, innov, xlog):
+    n, ny = Y.shape
+    nx = x.shape[0]
+    for s in range(n):
+        ak.outputs(x, P, yh)
+        for c in range(ny):
+            innov[s, c] = Y[s, c] - yh[c]
+        for i in range(nx):
+            acc = 0.0
+            for c in range(ny):
+                acc += K[i, c] * innov[s, c]
+            x[i] += acc
+            xlog[s, i] = x[i]
+        if s < burn or (s - burn) % horizon == 0:
+            for i in range(nx):
+                xp[i] = x[i]
+        ak.outputs(xp, P, yp)
+        for c in range(ny):
+            pred[s, c] = yp[c]
+        ak.advance(x, U[s], P, wk)
+        ak.advance(xp, U[s], P, wk2)
+
+
 def arm_filter_predict(P, K, x0, U, Y, horizon, burn, pred, innov, xlog):
     """Run the filter and the piecewise predictor over a record.
 
@@ -39,40 +62,25 @@ def arm_filter_predict(P, K, x0, U, Y, horizon, burn, pred, innov, xlog):
     ``xlog`` (n, n_x) receives the filtered states. Before ``burn`` the
     prediction equals the filtered output (no error counted there).
     """
-    n, ny = Y.shape
-    x = x0.copy()
-    xp = x0.copy()
-    wk = np.zeros((8, max(x.shape[0], 2 * P.ip[0] + 2 * P.ip[1])))
-    wk2 = np.zeros_like(wk)
-    yh = np.zeros(ny)
-    for s in range(n):
-        ak.outputs(x, P, yh)
-        for c in range(ny):
-            innov[s, c] = Y[s, c] - yh[c]
-        for i in range(x.shape[0]):
-            acc = 0.0
-            for c in range(ny):
-                acc += K[i, c] * innov[s, c]
-            x[i] += acc
-        xlog[s, :] = x
-        if s < burn:
-            xp[:] = x
-        elif (s - burn) % horizon == 0:
-            xp[:] = x
-        ak.outputs(xp, P, pred[s])
+    ny = Y.shape[1]
+    width = max(x0.shape[0], 2 * int(P.ip[0]) + 2 * int(P.ip[1]))
+    _filter_predict(P, np.ascontiguousarray(K), x0.copy(), x0.copy(), np.zeros((8, width)), np.zeros((8, width)),
+                    np.zeros(ny), np.zeros(ny), U, Y, horizon, burn, pred, innov, xlog)
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def _free_run(P, x, wk, yp, U, start, pred):
+    for s in range(start, U.shape[0]):
+        ak.outputs(x, P, yp)
+        for c in range(yp.shape[0]):
+            pred[s, c] = yp[c]
         ak.advance(x, U[s], P, wk)
-        ak.advance(xp, U[s], P, wk2)
 
 
-@njit(cache=True, nogil=True)
 def arm_free_run(P, x0, U, start, pred):
     """Open-loop simulation from x0 at sample ``start`` driven by U; pred[s] for s ≥ start."""
-    n = U.shape[0]
-    x = x0.copy()
-    wk = np.zeros((8, max(x.shape[0], 2 * P.ip[0] + 2 * P.ip[1])))
-    for s in range(start, n):
-        ak.outputs(x, P, pred[s])
-        ak.advance(x, U[s], P, wk)
+    width = max(x0.shape[0], 2 * int(P.ip[0]) + 2 * int(P.ip[1]))
+    _free_run(P, x0.copy(), np.zeros((8, width)), np.zeros(pred.shape[1]), U, start, pred)
 
 
 def arm_linear_system(plant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -52,6 +52,11 @@ class ScaraFamily:
         self.Y = np.ascontiguousarray(data.Y)
         self.nsub = sk.default_substeps(rig, data.h)
         self.half = self.burn + (data.n - self.burn) // 2
+        # windows start from the measured state with its rates smoothed (the rate noise
+        # would otherwise integrate into every window's angle error)
+        win = max(5, int(0.01 / data.h) | 1)
+        self.Y0 = self.Y.copy()
+        self.Y0[:, 3:] = savgol_filter(self.Y[:, 3:], win, 2, axis=0)
 
     def truth(self, effects: list[Effect]) -> ScaraTruth:
         return apply_effects(self.rig, effects, ScaraTruth())
@@ -70,7 +75,7 @@ class ScaraFamily:
         # with a sensor delay the measured state at s is the truth at s − d: start the window there
         Y = self.Y
         pred = np.empty_like(Y)
-        scara_predict(params, Y, U, self.data.h, self.nsub, self.horizon, self.burn, pred)
+        scara_predict(params, self.Y0, U, self.data.h, self.nsub, self.horizon, self.burn, pred)
         r = (Y[self.burn:] - pred[self.burn:]) / self.data.scale
         r2 = r * r
         ch = r2.mean(axis=0)
@@ -81,7 +86,7 @@ class ScaraFamily:
     def free_run(self, ev: Evaluation) -> np.ndarray:
         params = sk.pack_params(self.rig, payload=ev.truth.payload, viscous=ev.truth.viscous,
                                 coulomb=ev.truth.coulomb)
-        X = sk.simulate(params, self.Y[self.burn].copy(), self._inputs(ev.truth)[self.burn:], self.data.h, self.nsub)
+        X = sk.simulate(params, self.Y0[self.burn].copy(), self._inputs(ev.truth)[self.burn:], self.data.h, self.nsub)
         out = np.array(ev.pred, copy=True)
         out[self.burn:] = X[:-1]
         return out

@@ -12,7 +12,7 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def quantize(v: float, step: float) -> float:
     """v rounded to the nearest multiple of ``step`` (no rounding if step = 0)."""
     if step <= 0.0:
@@ -20,7 +20,7 @@ def quantize(v: float, step: float) -> float:
     return np.floor(v / step + 0.5) * step
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def measure_arm(Y, Z, enc_step, tach_sigma, strain_sigma, out):
     """Measured arm outputs from true ones, rows of Y = [θ, θ̇, ε₁..ε_k].
 
@@ -34,7 +34,7 @@ def measure_arm(Y, Z, enc_step, tach_sigma, strain_sigma, out):
             out[r, c] = Y[r, c] + strain_sigma * Z[r, c]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def measure_scara(Y, Z, enc_step, d3_step, vel_sigma, out):
     """Measured SCARA outputs, rows of Y = [θ₁, θ₂, d₃, θ̇₁, θ̇₂, ḋ₃].
 

@@ -18,7 +18,7 @@ CONTACT_HZ = 150.0    # rotor against the mesh, Hz, when no compliance is given
 CONTACT_DAMPING = 0.1  # damping ratio of the mesh contact
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def deadzone_torque(delta: float, delta_dot: float, half_width: float, k: float, c: float) -> float:
     """Torque (N m) the rotor transmits to the hub for a twist δ = θ_m − θ_h (rad)."""
     if delta > half_width:

@@ -21,7 +21,7 @@ from plant.effects.base import EffectDef, ParamDef
 GRAVITY = 9.81  # m/s²
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def tilt_forces(theta: float, q: np.ndarray, w: np.ndarray, m1: float, g_sin: float,
                 psi: float, out_q: np.ndarray) -> float:
     """Q_θ (returned, N m) and Q_q (written to ``out_q``, N) of the tilted plane."""

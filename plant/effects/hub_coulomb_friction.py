@@ -17,7 +17,7 @@ from numba import njit
 from plant.effects.base import EffectDef, ParamDef
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def friction_impulse(v: float, w: float, torque: float, h: float) -> float:
     """Impulse (N m s) on a joint of velocity v (rad/s) and inverse inertia w (1/(kg m²)).
 

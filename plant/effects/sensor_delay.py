@@ -21,24 +21,24 @@ def delay_buffer(delay: float, period: float, n_channels: int) -> np.ndarray:
     return np.zeros((int(np.ceil(delay / period)) + 2, n_channels))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def delay_step(buf: np.ndarray, k: int, y: np.ndarray, delay_samples: float, out: np.ndarray) -> None:
     """Push y as sample k (0, 1, 2 …) and write y(k − delay_samples) into ``out``."""
-    n = buf.shape[0]
-    buf[k % n, :] = y
+    n, c = buf.shape
+    r = k % n
+    for j in range(c):
+        buf[r, j] = y[j]
     if delay_samples <= 0.0:
-        out[:] = y
+        for j in range(c):
+            out[j] = y[j]
         return
     back = min(delay_samples, float(k))
     i0 = int(np.floor(back))
     frac = back - i0
-    a = buf[(k - i0) % n]
-    if frac == 0.0:
-        out[:] = a
-        return
-    b = buf[(k - i0 - 1) % n]
-    for c in range(out.shape[0]):
-        out[c] = (1.0 - frac) * a[c] + frac * b[c]
+    ra = (k - i0) % n
+    rb = (k - i0 - 1) % n
+    for j in range(c):
+        out[j] = (1.0 - frac) * buf[ra, j] + frac * buf[rb, j] if frac > 0.0 else buf[ra, j]
 
 
 EFFECT = EffectDef(

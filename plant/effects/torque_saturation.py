@@ -9,7 +9,7 @@ from numba import njit
 from plant.effects.base import EffectDef, ParamDef
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def clip_torque(u: float, limit: float) -> float:
     """u clipped to [−limit, limit], N m."""
     if u > limit:

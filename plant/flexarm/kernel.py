@@ -53,6 +53,11 @@ from plant.effects.torque_saturation import clip_torque
 from plant.flexarm.model import ArmModel, arm_model, inertia_margin, saturate_inertia
 from plant.rig import FlexArmRig
 
+# The hot functions below allocate nothing and are compiled with ``_nrt=False``:
+# with numba's reference counting on, passing the eleven arrays of
+# ``KernelParams`` into a function too large to inline cost ~180 ns per call,
+# ten times the arithmetic (measured: 1.7 µs → see bench/simulate.py).
+
 # ip (int64) layout
 I_NZ, I_N, I_TAU, I_U, I_JF, I_JMEAS, I_ROTOR, I_NSUB, I_NONLIN, I_HASNL, I_JACT = range(11)
 # fp (float64) layout
@@ -62,7 +67,7 @@ KernelParams = namedtuple("KernelParams", "E_half E_full Minv Kz Dz NG w_grav C_
 
 
 # --------------------------------------------------------------------------- compiled core
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _matvec(A, x, out):
     n = A.shape[0]
     for i in range(n):
@@ -72,7 +77,7 @@ def _matvec(A, x, out):
         out[i] = s
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _nonlinear(x, P, out, wk):
     """Remainder ẋ − Āx, written to ``out`` (na,); ``wk`` scratch (≥ 2 n_z + N)."""
     ip, fp = P.ip, P.fp
@@ -131,7 +136,7 @@ def _nonlinear(x, P, out, wk):
             g[i] -= Minv[i, 0] * c
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def _substep(x, P, wk):
     """One Lawson–RK4 sub-step of length h_sub, in place, then the friction impulse."""
     ip, fp = P.ip, P.fp
@@ -185,7 +190,7 @@ def _substep(x, P, wk):
                     x[jf] = stuck_from  # and it did not move during the step
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def advance(x, u, P, wk):
     """Advance the state x (na,) by one sample with command u (N m) held; in place."""
     x[P.ip[I_U]] = clip_torque(u, P.fp[F_ULIM])
@@ -193,7 +198,7 @@ def advance(x, u, P, wk):
         _substep(x, P, wk)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def outputs(x, P, y):
     """True outputs y = [θ, θ̇, ε₁..ε_k] (motor side) of state x, written into y."""
     ip = P.ip

@@ -176,7 +176,7 @@ def inertia_margin(m: ArmModel) -> float:
     return 0.5 * float(m.J_T - m.h @ np.linalg.solve(m.Mqq, m.h))
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def saturate_inertia(delta: float, a: float) -> tuple[float, float]:
     """Validity guard of the second-order model: D(δ) and dD/dδ for δ = qᵀ(N − G)q.
 
