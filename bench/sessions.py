@@ -12,10 +12,14 @@ Three measurements, one JSON object on stdout (progress on stderr):
   scratch schema dropped afterwards; ``null`` with a note if it does not answer.
 * ``loop_p99_idle_us`` / ``loop_p99_recording_us``: p99 of the actual loop
   period (µs) of a 1 kHz paced loop (sleep, then spin to each deadline) in a
-  subprocess, stepping the simulated arm, with the recorder off and on. The
-  recorder runs in the loop's own process here (the server keeps them in
-  separate processes), so this is the worst case; runs alternate off/on to
-  spread the machine's load evenly. The period-error p99 is reported too.
+  subprocess, stepping the simulated arm, in the server's layout: the loop
+  appends each tick to the shared-memory tick ring (``server.ring``) and this
+  process reads the ring every 20 ms, as the server's pump does, with the
+  recorder off (idle) and on. ``loop_p99_recording_same_process_us`` puts
+  the recorder inside the loop's process instead (its writer thread then
+  shares the GIL: the layout the server avoids), for comparison. Runs
+  alternate to spread the machine's load evenly; p50 and the period-error
+  p99 (|period − 1 ms|) are reported too.
 * ``download_s`` / ``download_peak_mb``: a 10-minute 1 kHz session (600 000
   ticks × 19 channels) downloaded over HTTP from a uvicorn server running
   the real router, streamed to nowhere by an httpx client in this process.
@@ -147,6 +151,10 @@ from sessions.recorder import Recorder
 from sessions.store import SessionStore
 
 seconds, record = float(sys.argv[1]), sys.argv[2] == "1"
+ring = None
+if len(sys.argv) > 3:                 # the server's layout: ticks out through the shared-memory ring
+    from server.ring import TickRing
+    ring = TickRing.attach(sys.argv[3])
 rig = load_rig("flexarm-default")
 names = telemetry.names(rig.kind)
 c = telemetry.index(rig.kind)
@@ -174,6 +182,8 @@ for k in range(n):
     st.apply(0.01)
     if rec is not None:
         rec.append(row)
+    if ring is not None:
+        ring.append(row)
     deadline += h
     while (left := deadline - time.monotonic()) > 0:
         if left > 3e-4:
@@ -183,27 +193,93 @@ if rec is not None:
     rec.close("stopped")
     dropped = rec.stats.dropped
 print(json.dumps({"periods": np.diff(starts).tolist(), "dropped": dropped}))
+if ring is not None:
+    ring.close()
 """
 
 
-def loop_cost(seconds: float, rounds: int) -> dict:
+def _loop_run(seconds: float, record_here: bool, ring_name: str | None = None) -> dict:
     env = dict(os.environ, NUMBA_CACHE_DIR=os.environ.get("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba")))
-    periods = {"0": [], "1": []}
-    dropped = 0
+    args = [sys.executable, "-c", LOOP_CHILD, str(seconds), "1" if record_here else "0"]
+    if ring_name:
+        args.append(ring_name)
+    r = subprocess.run(args, capture_output=True, text=True, env=env, cwd=ROOT)
+    if r.returncode:
+        raise RuntimeError(f"loop child failed: {r.stderr[-3000:]}")
+    return json.loads(r.stdout)
+
+
+def _loop_via_ring(seconds: float, record: bool) -> dict:
+    """The server's layout: the loop appends to the tick ring; this process reads it every 20 ms
+    (as ``server/experiments.py``'s pump) and, with ``record``, feeds a Recorder."""
+    import threading
+
+    from drivers import telemetry
+    from server.ring import TickRing
+    from sessions.recorder import Recorder
+    from sessions.store import SessionStore
+
+    names = telemetry.names("flexible_arm")
+    ring = TickRing.create(len(names), 1 << 15)
+    with tempfile.TemporaryDirectory(prefix="armlab-bench-") as d:
+        store = SessionStore.from_url(None, d)
+        rec = None
+        if record:
+            sid = store.create_session({"kind": "live", "rig": "flexarm-default"})
+            rec = Recorder(store, sid, names, rate_hz=RATE).start()
+        done = threading.Event()
+        lost = [0]
+
+        def pump():
+            reader = ring.reader(from_start=True)
+            while True:
+                last = done.is_set()
+                rows, _, dropped = reader.read()
+                lost[0] += dropped
+                if len(rows) and rec is not None:
+                    rec.append(rows)
+                if last:
+                    return
+                time.sleep(0.02)
+
+        th = threading.Thread(target=pump)
+        th.start()
+        try:
+            out = _loop_run(seconds, False, ring.name)
+        finally:
+            done.set()
+            th.join()
+            if rec is not None:
+                rec.close("stopped")
+            store.close()
+            ring.close()
+            ring.unlink()
+    out["dropped"] = lost[0] + (rec.stats.dropped if rec is not None else 0)
+    return out
+
+
+def loop_cost(seconds: float, rounds: int) -> dict:
+    modes = ("idle", "recording", "same_process")
+    periods: dict[str, list] = {m: [] for m in modes}
+    dropped = {m: 0 for m in modes}
     for r in range(rounds):
-        for mode in ("0", "1"):
-            log(f"loop: round {r + 1}/{rounds}, recorder {'on' if mode == '1' else 'off'}, {seconds:g} s")
-            out = subprocess.run([sys.executable, "-c", LOOP_CHILD, str(seconds), mode], capture_output=True,
-                                 text=True, env=env, cwd=ROOT, check=True).stdout
-            d = json.loads(out)
+        for mode in modes:
+            log(f"loop: round {r + 1}/{rounds}, {mode}, {seconds:g} s")
+            d = _loop_run(seconds, True) if mode == "same_process" else _loop_via_ring(seconds, mode == "recording")
             periods[mode] += d["periods"]
-            dropped += d["dropped"]
+            dropped[mode] += d["dropped"]
     p = {m: np.asarray(v) * 1e6 for m, v in periods.items()}
-    return {"loop_p99_idle_us": float(np.percentile(p["0"], 99)),
-            "loop_p99_recording_us": float(np.percentile(p["1"], 99)),
-            "loop_period_error_p99_idle_us": float(np.percentile(np.abs(p["0"] - 1000.0), 99)),
-            "loop_period_error_p99_recording_us": float(np.percentile(np.abs(p["1"] - 1000.0), 99)),
-            "loop_seconds_each": seconds * rounds, "loop_recording_dropped_samples": dropped}
+
+    def p99(a):
+        return round(float(np.percentile(a, 99)), 1)
+
+    out = {"loop_p99_idle_us": p99(p["idle"]), "loop_p99_recording_us": p99(p["recording"]),
+           "loop_p99_recording_same_process_us": p99(p["same_process"])}
+    for m in modes:
+        out[f"loop_p50_{m}_us"] = round(float(np.percentile(p[m], 50)), 1)
+        out[f"loop_period_error_p99_{m}_us"] = p99(np.abs(p[m] - 1000.0))
+    out.update(loop_seconds_each=seconds * rounds, loop_dropped_samples=dropped)
+    return out
 
 
 # --------------------------------------------------------------------------- downloads
@@ -342,7 +418,9 @@ def main() -> None:
                 drop()
             log(f"postgres: {result['write_samples_per_s_postgres']} samples/s")
     result.update(loop_cost(args.loop_seconds, rounds=2))
-    result["loop_recording_cost_p99"] = round(result["loop_p99_recording_us"] / result["loop_p99_idle_us"] - 1, 4)
+    idle = result["loop_p99_idle_us"]
+    result["loop_recording_cost_p99"] = round(result["loop_p99_recording_us"] / idle - 1, 4)
+    result["loop_recording_cost_p99_same_process"] = round(result["loop_p99_recording_same_process_us"] / idle - 1, 4)
     result.update(downloads(base))
     result["goals"] = {"write_samples_per_s": 200_000, "loop_recording_cost_p99": 0.05, "download_s": 3.0,
                        "download_peak_mb": "independent of length (compare download_peak_mb_1min)"}
