@@ -292,11 +292,22 @@ def csv_chunks(store: SessionStore, info: dict[str, Any]) -> Iterator[bytes]:
 
 
 def _finite_columns(store: SessionStore, info: dict[str, Any], names: list[str]) -> list[bool]:
-    """Which download columns to keep in the CSV: the spec's always, others when finite throughout."""
+    """Which download columns to keep in the CSV: the spec's always, others when finite throughout.
+
+    The store keeps the list of channels that hold a non-finite value
+    (``nonfinite``) as it writes; only a session without it (written by an
+    older version) needs a pass over the samples.
+    """
     required = {"t", *ARM_SPEC, *SCARA_SPEC} | {c for c in names if re.fullmatch(r"eps\d+", c)}
-    finite = np.ones(len(names), bool)
-    for b in _blocks(store, info, CSV_BLOCK_ROWS):
-        finite &= np.isfinite(b).all(axis=0)
+    stored = list(info["channels"] or [])
+    if info.get("nonfinite") is not None:
+        bad = set(info["nonfinite"])
+        finite = [stored[i] not in bad for i in columns(info)[1]]
+    else:
+        acc = np.ones(len(names), bool)
+        for b in _blocks(store, info, CSV_BLOCK_ROWS):
+            acc &= np.isfinite(b).all(axis=0)
+        finite = acc.tolist()
     return [bool(f) or c in required for c, f in zip(names, finite)]
 
 

@@ -40,7 +40,7 @@ import sqlalchemy as sa
 
 from sessions import chunks as codec
 from sessions.tables import (ANALYSES, CHILDREN, CHUNKS, EVENTS, GAPS, KINDS, SESSIONS, clean, dumps, gap_row,
-                             iso, metadata, now, num, rig_kind_of, row_dict, sqlite_pragmas, to_utc)
+                             create_or_upgrade, iso, now, num, rig_kind_of, row_dict, sqlite_pragmas, to_utc)
 
 _COLUMNS = ("kind", "rig", "rig_kind", "rig_digest", "rig_toml", "driver", "driver_options", "controller",
             "gains", "user", "software_version", "started_at", "ended_at", "end_reason", "channels", "rate_hz")
@@ -63,7 +63,7 @@ class SessionStore:
 
     def __init__(self, engine: sa.Engine):
         self.engine = engine
-        metadata.create_all(engine)
+        create_or_upgrade(engine)
 
     # ------------------------------------------------------------------ opening
     @classmethod
@@ -123,7 +123,7 @@ class SessionStore:
         for k in ("driver_options", "gains"):
             if k in row:
                 row[k] = clean(row[k])
-        row.update(id=uuid.uuid4().hex, meta=clean(extra), n_samples=0)
+        row.update(id=uuid.uuid4().hex, meta=clean(extra), n_samples=0, nonfinite=[])
         if conn is None:
             with self.engine.begin() as c:
                 c.execute(SESSIONS.insert().values(**row))
@@ -398,6 +398,17 @@ def _write_batch(conn: sa.Connection, session_id: str, blocks, gaps, events) -> 
             n_samples=SESSIONS.c.n_samples + n,
             t_first=sa.func.coalesce(SESSIONS.c.t_first, t_first),
             t_last=t_last))
+        bad = np.zeros(blocks[0][1].shape[1], bool)
+        for b in blocks:
+            bad |= ~np.isfinite(b[1]).all(axis=0)
+        if bad.any():   # kept up to date here so a CSV download knows its columns without a pass
+            cur = conn.execute(sa.select(SESSIONS.c.channels, SESSIONS.c.nonfinite)
+                               .where(SESSIONS.c.id == session_id)).one()
+            names = list(cur.channels or [])
+            if len(names) == len(bad):
+                merged = [c for i, c in enumerate(names) if bad[i] or c in (cur.nonfinite or [])]
+                if merged != (cur.nonfinite or []):
+                    conn.execute(SESSIONS.update().where(SESSIONS.c.id == session_id).values(nonfinite=merged))
     if gaps:
         conn.execute(GAPS.insert(), [gap_row(session_id, g) for g in gaps])
     if events:

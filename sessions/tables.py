@@ -42,6 +42,7 @@ SESSIONS = sa.Table(
     sa.Column("n_samples", sa.BigInteger, nullable=False, default=0),
     sa.Column("t_first", sa.Float),
     sa.Column("t_last", sa.Float),
+    sa.Column("nonfinite", sa.JSON),   # channels with a NaN/inf anywhere (no estimator …), in channel order
     sa.Column("meta", sa.JSON),
 )
 CHUNKS = sa.Table(
@@ -90,6 +91,23 @@ CHILDREN = (CHUNKS, GAPS, EVENTS, ANALYSES)
 
 
 # --------------------------------------------------------------------------- helpers
+def create_or_upgrade(engine: sa.Engine) -> None:
+    """Create missing tables, and add columns a newer armlab defines to tables an older one made.
+
+    Only nullable columns are ever added, so an upgrade is one ``ALTER TABLE
+    … ADD COLUMN`` each, and rows written before simply hold NULL there.
+    """
+    metadata.create_all(engine)
+    insp = sa.inspect(engine)
+    with engine.begin() as c:
+        for table in metadata.sorted_tables:
+            have = {col["name"] for col in insp.get_columns(table.name)}
+            for col in table.columns:
+                if col.name not in have and col.nullable:
+                    kind = col.type.compile(dialect=engine.dialect)
+                    c.exec_driver_sql(f'ALTER TABLE {table.name} ADD COLUMN "{col.name}" {kind}')
+
+
 def sqlite_pragmas(dbapi_conn, _record) -> None:
     # WAL: readers never block the writer; synchronous=NORMAL is durable against
     # a killed process (only an OS crash can lose the last commits).

@@ -50,6 +50,7 @@ def test_csv_is_the_spec_measurement_format(store):
     text = b"".join(chunks).decode()
     rec = parse_csv(text)
     check_against_rig(rec, ARM)                  # a valid measurement of the rig: uniform t, rate, columns
+    assert store.get_session(sid)["nonfinite"] == NAN_COLUMNS
     assert ["t", *rec.columns] == ARM_CSV
     assert rec.meta["session"] == sid and rec.meta["rig"] == "flexarm-default" and rec.meta["end_reason"] == "stopped"
     assert json.loads(rec.meta["gains"]) == {"K": [1.0, 2.0, 3.0]}
@@ -210,3 +211,22 @@ def _tiled(store, n):
     X[:, C["cycle"]] = np.arange(n)
     X[:, C["t"]] = np.arange(n) * 1e-3 + X[:, C["lateness"]]
     return write_session(store, X, chunk_rows=125)   # both span several pages of chunks
+
+
+def test_a_database_from_before_a_new_column_is_upgraded_and_still_downloads(backend):
+    from sessions.store import SessionStore
+
+    st = SessionStore.from_url(*backend)
+    X = ticks("flexible_arm", 0.5)
+    sid = write_session(st, X)
+    with st.engine.begin() as c:                 # what an older armlab left: no column, so no list
+        c.exec_driver_sql("ALTER TABLE sessions DROP COLUMN nonfinite")
+    st.close()
+    st = SessionStore.from_url(*backend)         # adds the column back, NULL for the old row
+    try:
+        assert st.get_session(sid)["nonfinite"] is None
+        rec = parse_csv(download(st, sid, "csv").decode())
+        assert ["t", *rec.columns] == ARM_CSV and rec.meta["omitted_columns"].startswith(", ".join(NAN_COLUMNS))
+        assert st.get_session(write_session(st, X))["nonfinite"] == NAN_COLUMNS
+    finally:
+        st.close()
