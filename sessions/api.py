@@ -40,13 +40,16 @@ def input_error_detail(exc: InputError, field: str) -> list[dict[str, Any]]:
     return [d]
 
 
-def make_router(store: SessionStore, require_viewer: Callable, require_operator: Callable, *,
-                max_upload_bytes: int = MAX_UPLOAD_BYTES, software_version: str | None = None) -> APIRouter:
+def make_router(store: SessionStore | Callable[[], SessionStore | None], require_viewer: Callable,
+                require_operator: Callable, *, max_upload_bytes: int = MAX_UPLOAD_BYTES,
+                software_version: str | None = None) -> APIRouter:
     """The ``/api/sessions`` routes on ``store``.
 
     Parameters
     ----------
-    store : the session store
+    store : the session store, or a function returning it at request time
+        (e.g. ``lambda: app.state.store`` when the app's lifespan opens it);
+        while that returns None every route answers 503
     require_viewer, require_operator : FastAPI dependencies that raise 401/403
         for a missing or insufficient token; what the operator's returns names
         the importing user (a string, or its ``name`` or ``role``)
@@ -57,9 +60,15 @@ def make_router(store: SessionStore, require_viewer: Callable, require_operator:
     # string annotation (from __future__) naming them could not be resolved
     viewer, operator = Depends(require_viewer), Depends(require_operator)
 
+    def the_store() -> SessionStore:
+        st = store() if callable(store) else store
+        if st is None:
+            raise HTTPException(503, "the session store is not open (sessions are not recorded on this server)")
+        return st
+
     def get_or_404(session_id: str) -> dict[str, Any]:
         try:
-            return store.get_session(session_id)
+            return the_store().get_session(session_id)
         except SessionNotFound:
             raise HTTPException(404, f"no session {session_id!r}") from None
 
@@ -69,14 +78,14 @@ def make_router(store: SessionStore, require_viewer: Callable, require_operator:
                       since: datetime | None = Query(None, description="started at or after (ISO 8601)"),
                       until: datetime | None = Query(None, description="started before (ISO 8601)"),
                       limit: int = Query(50, ge=1, le=500), offset: int = Query(0, ge=0)) -> dict[str, Any]:
-        items, total = store.list_sessions(rig=rig, kind=kind, since=since, until=until, limit=limit,
+        items, total = the_store().list_sessions(rig=rig, kind=kind, since=since, until=until, limit=limit,
                                            offset=offset)
         return {"items": items, "total": total, "limit": limit, "offset": offset}
 
     @router.get("/{session_id}", summary="One session's metadata, gaps, events and analyses")
     def get_session(session_id: str, _: Any = viewer) -> dict[str, Any]:
         info = get_or_404(session_id)
-        info["events"] = store.events(session_id)
+        info["events"] = the_store().events(session_id)
         return info
 
     @router.get("/{session_id}/samples", summary="Samples as JSON columns, decimated to max_points")
@@ -99,7 +108,7 @@ def make_router(store: SessionStore, require_viewer: Callable, require_operator:
         step = max(1, -(-n_est // max_points))
         idx = [names.index(c) for c in want]
         parts, seen = [], 0
-        for b in store.iter_chunks(session_id, t0, t1):
+        for b in the_store().iter_chunks(session_id, t0, t1):
             first = (-seen) % step
             parts.append(b[first::step][:, idx])
             seen += len(b)
@@ -112,7 +121,7 @@ def make_router(store: SessionStore, require_viewer: Callable, require_operator:
                  format: Literal["csv", "parquet", "mat", "toml"] = "csv") -> Response:
         get_or_404(session_id)
         try:
-            chunks, media, name = exporter.export(store, session_id, format)
+            chunks, media, name = exporter.export(the_store(), session_id, format)
         except exporter.ExportError as exc:
             raise HTTPException(404 if format == "toml" else 422, str(exc)) from None
         return StreamingResponse(chunks, media_type=media,
@@ -139,7 +148,7 @@ def make_router(store: SessionStore, require_viewer: Callable, require_operator:
         csv_bytes = _read(measurement, max_upload_bytes)
         csv_source = measurement.filename or "measurement.csv"
         try:
-            sid = import_measurement(store, rig_bytes, csv_bytes, user=_user(who),
+            sid = import_measurement(the_store(), rig_bytes, csv_bytes, user=_user(who),
                                      rig_source=rig_source, csv_source=csv_source,
                                      software_version=software_version)
         except RigError as exc:
@@ -154,7 +163,7 @@ def make_router(store: SessionStore, require_viewer: Callable, require_operator:
             return JSONResponse({"detail": [{"loc": ["body", "measurement"], "type": "unreadable",
                                              "msg": f"{csv_source}: cannot be read ({type(exc).__name__}: {exc})"}]},
                                 status_code=422)
-        return JSONResponse({"id": sid, "session": store.get_session(sid)}, status_code=201)
+        return JSONResponse({"id": sid, "session": the_store().get_session(sid)}, status_code=201)
 
     @router.delete("/{session_id}", status_code=204, summary="Delete a session (operator)")
     def delete_session(session_id: str, _: Any = operator) -> Response:
@@ -162,7 +171,7 @@ def make_router(store: SessionStore, require_viewer: Callable, require_operator:
         if info["end_reason"] is None:
             raise HTTPException(409, f"session {session_id} is still recording; stop its experiment first")
         try:
-            store.delete_session(session_id)
+            the_store().delete_session(session_id)
         except SessionNotFound:
             raise HTTPException(404, f"no session {session_id!r}") from None
         return Response(status_code=204)

@@ -312,3 +312,18 @@ def test_delete_is_for_the_operator_and_not_while_recording(client, store):
     assert client.get(f"/api/sessions/{done}", headers=AS_VIEW).status_code == 404
     assert client.delete(f"/api/sessions/{done}", headers=AS_OP).status_code == 404
     assert json.loads(client.get("/api/sessions", headers=AS_VIEW).text)["total"] == 1
+
+
+def test_the_store_may_be_given_late(store):
+    """As ``create_app`` does: the router is built before the lifespan opens the store."""
+    holder = {"store": None}
+    app = FastAPI()
+    app.include_router(make_router(lambda: holder["store"], require_viewer, require_operator))
+    with TestClient(app) as c:
+        r = c.get("/api/sessions", headers=AS_VIEW)
+        assert r.status_code == 503 and "not open" in r.json()["detail"]
+        holder["store"] = store
+        sid = write_session(store, ticks("flexible_arm", 0.1))
+        assert c.get("/api/sessions", headers=AS_VIEW).json()["items"][0]["id"] == sid
+        assert c.get(f"/api/sessions/{sid}/download", params={"format": "csv"}, headers=AS_VIEW).status_code == 200
+        assert post_import(c, measurement_csv()).status_code == 201
