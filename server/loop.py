@@ -152,10 +152,15 @@ class LoopRunner:
         self.kind = rig.kind
         self._arm = rig.kind == "flexible_arm"
         self._lim = command_limits(rig)
+        self._nlim = -self._lim
         self._soft = soft_limits(rig)
         self._soft_lo = self._soft[:, 0] - limit_margin
         self._soft_hi = self._soft[:, 1] + limit_margin
         self._npos = self._soft.shape[0]
+        self._below = np.zeros(self._npos, dtype=bool)     # preallocated: the checks allocate nothing
+        self._above = np.zeros(self._npos, dtype=bool)
+        self._finite_y = np.zeros(n_outputs(rig), dtype=bool)
+        self._finite_u = np.zeros(len(rig.input_channels), dtype=bool)
         self._ny = n_outputs(rig)
         self._cmd = Command(np.zeros(len(rig.input_channels)))
         self._sp = np.zeros(1 if self._arm else 3)
@@ -262,24 +267,26 @@ class LoopRunner:
 
         u = self._cmd.u
         if self._stop is None:
-            if not np.isfinite(y).all():
+            if not np.isfinite(y, out=self._finite_y).all():
                 self._halt("error", f"non-finite measurement {y.tolist()}")
             else:
                 try:
                     u[:] = self.controller.step(y, self._sp)
                 except Exception as exc:
                     self._halt("error", f"controller failed: {type(exc).__name__}: {exc}")
-                if self._stop is None and not np.isfinite(u).all():
+                if self._stop is None and not np.isfinite(u, out=self._finite_u).all():
                     self._halt("error", f"controller returned a non-finite command {u.tolist()}")
             pos = y[:self._npos]
-            if self._stop is None and ((pos < self._soft_lo).any() or (pos > self._soft_hi).any()):
-                i = int(np.argmax((pos < self._soft_lo) | (pos > self._soft_hi)))
+            np.less(pos, self._soft_lo, out=self._below)
+            np.greater(pos, self._soft_hi, out=self._above)
+            if self._stop is None and (self._below.any() or self._above.any()):
+                i = int(np.argmax(self._below | self._above))
                 self._halt("limit", f"{telemetry.names(self.kind)[self._y_cols[i]]} = {pos[i]:.4g} outside the "
                            f"soft limits [{self._soft[i, 0]:.4g}, {self._soft[i, 1]:.4g}]")
         if self._stop is not None:
             u[:] = 0.0
         else:
-            np.clip(u, -self._lim, self._lim, out=u)
+            np.clip(u, self._nlim, self._lim, out=u)
         self.driver.write(self._cmd)
 
         self._tick(t, lateness, period, y, u)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import random
 import tempfile
+from pathlib import Path
 
 import pytest
 
@@ -22,7 +23,7 @@ from server.app import create_app  # noqa: E402
 
 # the schema of an app built like the shared test app (no lifespan needed to read it)
 SCHEMA = schemathesis.openapi.from_dict(
-    create_app(make_settings(tempfile.mkdtemp(prefix="armlab-fuzz-")), controllers=controllers()).openapi())
+    create_app(make_settings(Path(tempfile.gettempdir()) / "armlab-fuzz-unused"), controllers=controllers()).openapi())
 _rng = random.Random(0)
 
 
