@@ -49,14 +49,13 @@ def load_rigs(settings: Settings) -> dict[str, tuple[Any, str]]:
 
 def _input_error_detail(exc: InputError) -> list[dict[str, Any]]:
     from drivers.registry import OptionsError
-    from server.setpoints import SetpointError
 
     if isinstance(exc, OptionsError):
         return [{"loc": ["body", "driver_options", *e["loc"]], "msg": e["msg"], "type": e["type"],
                  "input": e.get("input")} for e in exc.errors]
-    if isinstance(exc, SetpointError):
-        return [{"loc": ["body", *exc.field.split(", ")[:1]], "msg": str(exc), "type": "input_error",
-                 "input": exc.value, "rule": exc.rule}]
+    if isinstance(getattr(exc, "field", None), str):   # setpoint errors (server and trajectories)
+        return [{"loc": ["body", exc.field], "msg": str(exc), "type": "input_error",
+                 "input": getattr(exc, "value", None), "rule": getattr(exc, "rule", None)}]
     key = getattr(exc, "key", None)
     loc = ["body", key] if key else ["body"]
     return [{"loc": loc, "msg": str(exc), "type": "input_error", "input": getattr(exc, "value", None)}]
@@ -73,24 +72,6 @@ def _safe(o: Any) -> Any:
     if isinstance(o, (str, int, float, bool)) or o is None:
         return o
     return str(o)
-
-
-class StoreHandle:
-    """Stands in for the session store until the lifespan has opened it.
-
-    The sessions router is built (and its routes listed in the OpenAPI schema)
-    when the app is; the store is opened by the lifespan. Attribute access is
-    forwarded to ``app.state.store``.
-    """
-
-    def __init__(self, app: FastAPI):
-        self._app = app
-
-    def __getattr__(self, name: str) -> Any:
-        store = getattr(self._app.state, "store", None)
-        if store is None:
-            raise RuntimeError("the session store is not open (outside the app's lifespan)")
-        return getattr(store, name)
 
 
 def sessions_available() -> bool:
@@ -191,7 +172,8 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
 
         from server.auth import require_operator, require_viewer
 
-        app.include_router(make_router(StoreHandle(app), require_viewer, require_operator,
+        # the lifespan opens the store after the routes exist: the router asks for it per request
+        app.include_router(make_router(lambda: app.state.store, require_viewer, require_operator,
                                        software_version=__version__))
 
     frontend = settings.frontend_dir or REPO_FRONTEND

@@ -33,7 +33,7 @@ from server import ring as rb
 from server.loop import STOP_REASONS, SetController, SetReference, Stop
 from server.process import LoopPool, LoopProcess, LoopSpec
 from server.settings import Settings
-from server.setpoints import build_reference
+from server.setpoints import LEAD, ScheduleReference, plan
 
 log = logging.getLogger(__name__)
 
@@ -102,6 +102,7 @@ class Experiment:
         self.ended_at: str | None = None
         self.scheduler: dict[str, Any] = {}
         self.setpoint: dict[str, Any] | None = None
+        self.schedule: Any = None     # the last setpoint's plan (controllers.trajectories.Schedule)
         self.events: list[dict[str, Any]] = []
         self.session_id: str | None = None
         self.consumers: list[Any] = []
@@ -372,17 +373,22 @@ class ExperimentManager:
         if exp.state != "running":
             raise Conflict(f"experiment {exp.id} is {exp.state}" + (f" ({exp.end_reason})" if exp.end_reason else ""))
 
-    def set_setpoint(self, exp: Experiment, body: dict[str, Any]) -> dict[str, Any]:
+    async def set_setpoint(self, exp: Experiment, body: dict[str, Any]) -> dict[str, Any]:
+        """Plan a setpoint from the reference in force and send it (see :mod:`server.setpoints`)."""
         self._require_running(exp)
-        current = None
-        if exp.kind == "scara" and exp.ring is not None:
-            last = exp.ring.latest(1)
-            if len(last):
-                idx = telemetry.index("scara")
-                current = last[0, [idx["theta1"], idx["theta2"], idx["d3"]]]
-        ref, payload = build_reference(exp.rig, body, current)
-        exp.send(SetReference(ref, payload))
-        exp.setpoint = payload
+        last = exp.ring.latest(1) if exp.ring is not None else np.empty((0, 0))
+        if not len(last):
+            raise Conflict(f"experiment {exp.id} has not run its first cycle yet; try again")
+        t0 = float(last[0, 0]) + LEAD
+        if exp.schedule is not None:
+            start = exp.schedule.sample(t0)
+        else:
+            idx = telemetry.index(exp.kind)
+            names = ("setpoint",) if exp.kind == "flexible_arm" else ("sp_theta1", "sp_theta2", "sp_d3")
+            start = last[0, [idx[n] for n in names]]
+        schedule, payload = await asyncio.to_thread(plan, exp.rig, body, start, t0)
+        exp.send(SetReference(ScheduleReference(schedule), payload))
+        exp.schedule, exp.setpoint = schedule, payload
         return payload
 
     def gains(self, exp: Experiment) -> dict[str, Any]:

@@ -4,7 +4,7 @@ One cycle, :meth:`LoopRunner.run_once`::
 
     apply queued commands (setpoint, new controller, stop)   ← between two cycles
     y = driver.read()                     measurement (reused buffer)
-    r = reference(t)                      setpoint sample
+    r = reference(t)                      [r, ṙ, r̈] (3n,): setpoint and its feed-forward
     u = controller.step(y, r)             command (already clipped by the controller)
     interlocks: u clipped to the rig's limits, soft joint limits, watchdog, non-finite guard
     driver.write(u)
@@ -81,7 +81,8 @@ class FakeClock:
 # --------------------------------------------------------------------------- commands (picklable)
 @dataclass(frozen=True)
 class SetReference:
-    """New setpoint schedule (``server.setpoints.Reference``), started when applied."""
+    """New reference (``server.setpoints.ScheduleReference``): ``begin(t, current)`` once when
+    applied, then ``sample(t, out)`` fills [r, ṙ, r̈] (3n,) every cycle."""
 
     reference: Any
     payload: dict
@@ -102,16 +103,18 @@ class Stop:
 
 
 class _Hold:
-    """Reference that holds a constant value."""
+    """Reference that holds a constant value (zero rate and acceleration)."""
 
     def __init__(self, value: np.ndarray):
-        self.value = np.array(value, dtype=float)
+        self.value = np.array(value, dtype=float).reshape(-1)
 
     def begin(self, t: float, current: np.ndarray) -> None:
         pass
 
     def sample(self, t: float, out: np.ndarray) -> None:
-        out[:] = self.value
+        n = self.value.shape[0]
+        out[:n] = self.value
+        out[n:] = 0.0
 
 
 def soft_limits(rig: Rig) -> np.ndarray:
@@ -136,7 +139,8 @@ class LoopRunner:
     rig : the rig (limits, tick layout)
     ring : :class:`server.ring.TickRing` or anything with ``append(row)`` (None: no ticks)
     setpoint : initial reference value, (1,) arm [θ] or (3,) SCARA [θ₁, θ₂, d₃];
-        default: the first measured position (hold where the rig is)
+        default: the first measured position (hold where the rig is). The
+        controller gets the full reference [r, ṙ, r̈] (3n,); the tick records r.
     watchdog_cycles : consecutive cycles without fresh data before ``driver-timeout``
     limit_margin : rad or m beyond the soft limits before the ``limit`` stop
     notify : ``notify(kind, payload)`` for applied commands and the stop (off the hot path)
@@ -163,7 +167,9 @@ class LoopRunner:
         self._finite_u = np.zeros(len(rig.input_channels), dtype=bool)
         self._ny = n_outputs(rig)
         self._cmd = Command(np.zeros(len(rig.input_channels)))
-        self._sp = np.zeros(1 if self._arm else 3)
+        n_sp = 1 if self._arm else 3
+        self._ref = np.zeros(3 * n_sp)      # [r, ṙ, r̈]
+        self._sp = self._ref[:n_sp]         # view: the setpoint recorded in the tick
         self._reference = None if setpoint is None else _Hold(setpoint)
         self._inbox: collections.deque = collections.deque()
         self._stop: tuple[str, str] | None = None
@@ -263,7 +269,7 @@ class LoopRunner:
             self._reference.begin(t, y[:self._npos].copy())
             if hasattr(self.controller, "reset"):
                 self.controller.reset(y)
-        self._reference.sample(t, self._sp)
+        self._reference.sample(t, self._ref)
 
         u = self._cmd.u
         if self._stop is None:
@@ -271,7 +277,7 @@ class LoopRunner:
                 self._halt("error", f"non-finite measurement {y.tolist()}")
             else:
                 try:
-                    u[:] = self.controller.step(y, self._sp)
+                    u[:] = self.controller.step(y, self._ref)
                 except Exception as exc:
                     self._halt("error", f"controller failed: {type(exc).__name__}: {exc}")
                 if self._stop is None and not np.isfinite(u, out=self._finite_u).all():

@@ -110,6 +110,7 @@ def loop_main(cmd_conn, evt_conn) -> None:
 
     for mod in ("numpy", "drivers.registry", "drivers.sim", "drivers.canopen", "plant.simulate", "server.loop"):
         importlib.import_module(mod)   # warm, before the spec arrives
+    _warm_controllers()
     _warm_kernels()
     try:
         spec = cmd_conn.recv()
@@ -118,6 +119,20 @@ def loop_main(cmd_conn, evt_conn) -> None:
     if spec is None:
         return
     _run(spec, cmd_conn, evt_conn)
+
+
+def _warm_controllers() -> None:
+    """Import the controllers package's modules, so unpickling the spec's controller is quick."""
+    import importlib
+    import pkgutil
+
+    try:
+        pkg = importlib.import_module("controllers")
+        for m in pkgutil.iter_modules(pkg.__path__):
+            if m.name != "cli":
+                importlib.import_module(f"controllers.{m.name}")
+    except Exception:   # best effort: unpickling imports what it needs anyway
+        pass
 
 
 def _warm_kernels() -> None:
@@ -178,7 +193,7 @@ def _run(spec: LoopSpec, cmd_conn, evt_conn) -> None:
                         watchdog_cycles=spec.loop.watchdog_cycles, limit_margin=spec.loop.limit_margin,
                         notify=notify)
     try:   # compile/warm the controller's step on a throw-away copy
-        copy.deepcopy(spec.controller).step(np.zeros(n_outputs(rig)), np.zeros_like(runner._sp))
+        copy.deepcopy(spec.controller).step(np.zeros(n_outputs(rig)), np.zeros_like(runner._ref))
     except Exception:
         pass
 

@@ -33,7 +33,8 @@ class ExperimentCreate(BaseModel):
 
 
 class SetpointIn(BaseModel):
-    """Arm ``{"theta"}``; SCARA ``{"theta1", "theta2", "d3"}`` or ``{"x", "y", "z"}``; optional ``duration``."""
+    """Arm ``{"theta"}``; SCARA ``{"theta1", "theta2", "d3"}`` or ``{"x", "y", "z"}`` (a straight line);
+    optional ``duration`` (s): 0 a step, omitted the quickest smooth move within the torque budget."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
         "examples": [{"theta": 1.0}, {"theta": 0.5, "duration": 2.0}, {"x": 0.8, "y": 0.3, "z": 0.2}]})
@@ -45,7 +46,7 @@ class SetpointIn(BaseModel):
     x: float | None = Field(None, description="tool x, m")
     y: float | None = Field(None, description="tool y, m")
     z: float | None = Field(None, description="tool z, m")
-    duration: float | None = Field(None, ge=0, le=60, description="s; > 0 for a smooth (quintic) move")
+    duration: float | None = Field(None, ge=0, le=600, description="s; 0 = step, omitted = quickest smooth move")
 
 
 class GainsIn(BaseModel):
@@ -81,8 +82,8 @@ async def stop(exp: ExperimentDep, manager: Manager, _: Operator) -> dict[str, A
 
 
 @router.put("/api/experiments/{experiment_id}/setpoint", summary="new setpoint (step or smooth move)")
-def setpoint(body: SetpointIn, exp: ExperimentDep, manager: Manager, _: Operator) -> dict[str, Any]:
-    return {"setpoint": manager.set_setpoint(exp, body.model_dump())}
+async def setpoint(body: SetpointIn, exp: ExperimentDep, manager: Manager, _: Operator) -> dict[str, Any]:
+    return {"setpoint": await manager.set_setpoint(exp, body.model_dump())}
 
 
 @router.get("/api/experiments/{experiment_id}/gains", summary="the running controller's gains")

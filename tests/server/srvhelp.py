@@ -71,29 +71,12 @@ def telemetry_until(ws, pred, limit=2000):
     raise AssertionError(f"condition not met in {limit} messages; last: {out[-1] if out else None}")
 
 
-def scaled_gains(gains: dict, factor: float = 1.1) -> tuple[dict, str]:
-    """A copy of a gains dict with its first numeric leaf scaled, and the path of that leaf."""
-    import copy
+def tweaked_gains(gains: dict, factor: float = 1.1) -> tuple[dict, str]:
+    """A partial gains update for ``PUT …/gains``: the controller's first settable matrix or
+    scalar (``kp`` of PD/PID laws, ``K`` of LQR) scaled by ``factor``; and that key."""
+    import numpy as np
 
-    g = copy.deepcopy(gains)
-
-    def walk(o, path):
-        if isinstance(o, dict):
-            for k in o:
-                if isinstance(o[k], (int, float)) and not isinstance(o[k], bool):
-                    o[k] *= factor
-                    return f"{path}.{k}"
-                hit = walk(o[k], f"{path}.{k}")
-                if hit:
-                    return hit
-        elif isinstance(o, list):
-            for i in range(len(o)):
-                if isinstance(o[i], (int, float)) and not isinstance(o[i], bool):
-                    o[i] *= factor
-                    return f"{path}[{i}]"
-                hit = walk(o[i], f"{path}[{i}]")
-                if hit:
-                    return hit
-        return None
-
-    return g, walk(g, "gains")
+    for key in ("kp", "K"):
+        if key in gains:
+            return {key: (np.asarray(gains[key], dtype=float) * factor).tolist()}, key
+    raise AssertionError(f"no settable gain among {sorted(gains)}")

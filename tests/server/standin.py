@@ -38,7 +38,7 @@ class PD:
 
     def step(self, y, setpoint):
         n = self.n
-        np.subtract(setpoint, y[:n], out=self._u)
+        np.subtract(setpoint[:n], y[:n], out=self._u)
         self._u *= self.kp
         self._u -= self.kd * y[n if n == 1 else 3:(n if n == 1 else 3) + n]
         self._u += self.ff

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from srvhelp import OP, VI, VIEWER, scaled_gains, start, stop_all, telemetry_until
+from srvhelp import OP, VI, VIEWER, start, stop_all, telemetry_until, tweaked_gains
 
 
 @pytest.fixture(autouse=True)
@@ -36,9 +36,10 @@ def run_whole_experiment(client, driver, driver_options):
         assert sum(m["n"] for m in tele) / len(tele) < 40, "batched at >= 30 messages/s"
 
         r = client.put(f"/api/experiments/{eid}/setpoint", json={"theta": 0.5, "duration": 0.2}, headers=OP)
-        assert r.status_code == 200 and r.json()["setpoint"] == {"theta": 0.5, "duration": 0.2}
+        sp = r.json()["setpoint"]
+        assert r.status_code == 200 and sp["theta"] == 0.5 and sp["duration"] >= 0.2
         gains = client.get(f"/api/experiments/{eid}/gains", headers=VI).json()["gains"]
-        new, _ = scaled_gains(gains, 1.1)
+        new, key = tweaked_gains(gains, 1.1)
         r = client.put(f"/api/experiments/{eid}/gains", json={"gains": new}, headers=OP)
         assert r.status_code == 200, r.text
         msgs = telemetry_until(ws, lambda m: m["type"] == "telemetry" and samples([m], "t")[-1] > 1.6)
@@ -49,7 +50,7 @@ def run_whole_experiment(client, driver, driver_options):
         theta = samples(msgs, "theta")
         # the arm leaves 0 and swings about the new setpoint (how well it settles is the controller's business)
         assert abs(theta[:50].mean()) < 0.05 and abs(theta[-500:].mean() - 0.5) < 0.25, "the arm follows the setpoint"
-        assert client.get(f"/api/experiments/{eid}/gains", headers=VI).json()["gains"] == new
+        assert client.get(f"/api/experiments/{eid}/gains", headers=VI).json()["gains"][key] == pytest.approx(new[key])
 
         status = client.get("/api/status", headers=VI).json()
         loop = next(e for e in status["experiments"] if e["id"] == eid)["loop"]
@@ -125,15 +126,20 @@ def test_two_rigs_scara_cartesian_setpoint_and_decimation(client):
     eid = start(client, rig="chula2-default")
     running = {e["id"] for e in client.get("/api/status", headers=VI).json()["experiments"]}
     assert {arm, eid} <= running
-    target = {"x": 0.9, "y": 0.4, "z": 0.3}
-    r = client.put(f"/api/experiments/{eid}/setpoint", json=target, headers=OP)
-    assert r.status_code == 200
+    # from the stretched arm (θ₂ = 0, singular) no straight line leads anywhere: the planner says so
+    r = client.put(f"/api/experiments/{eid}/setpoint", json={"x": 0.8, "y": 0.5, "z": 0.3}, headers=OP)
+    assert r.status_code == 422 and "singular" in r.json()["detail"][0]["msg"]
+    r = client.put(f"/api/experiments/{eid}/setpoint", json={"theta1": 0.3, "theta2": 0.8, "d3": 0.25,
+                                                             "duration": 0}, headers=OP)
+    assert r.status_code == 200, r.text
+    r = client.put(f"/api/experiments/{eid}/setpoint", json={"x": 0.8, "y": 0.5, "z": 0.3}, headers=OP)
+    assert r.status_code == 200, r.text
     sp = r.json()["setpoint"]
     from plant.rig import load_rig
     from plant.scara.kinematics import forward
 
     assert np.allclose(forward(load_rig("chula2-default"), [sp["theta1"], sp["theta2"], sp["d3"]]),
-                       [0.9, 0.4, 0.3])
+                       [0.8, 0.5, 0.3])
     with client.websocket_connect(f"/ws/telemetry?experiment={eid}&decimate=10&channels=theta1,x&token={VIEWER}") \
             as ws:
         hello = json.loads(ws.receive_text())

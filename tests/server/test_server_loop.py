@@ -6,14 +6,14 @@ import time
 
 import numpy as np
 import pytest
-import standin
 
 from drivers import telemetry
 from drivers.base import Command, Driver, DriverOptions, Health, Measurement
 from drivers.registry import make_driver
 from plant.rig import load_rig
 from server.loop import FakeClock, LoopRunner, SetController, SetReference, Stop
-from server.setpoints import build_reference
+from server.setpoints import ScheduleReference, plan
+from srvhelp import controllers, tweaked_gains
 
 ARM = load_rig("flexarm-default")
 SCARA = load_rig("chula2-default")
@@ -69,7 +69,7 @@ class FakeDriver(Driver):
 def runner(rig=ARM, driver=None, controller=None, clock=None, **kw):
     clock = clock or FakeClock()
     driver = driver or make_driver("sim", rig, {"seed": 1}).open()
-    ctl = controller or standin.make_controller("pd" if rig.kind == "flexible_arm" else "pid", rig)
+    ctl = controller or controllers().make_controller("pd" if rig.kind == "flexible_arm" else "pid", rig)
     ticks = Ticks()
     return LoopRunner(driver, ctl, rig.sampling.period, clock, rig=rig, ring=ticks, **kw), clock, ticks
 
@@ -97,10 +97,10 @@ def test_one_tick_per_cycle_in_the_telemetry_layout():
 def test_setpoint_applies_between_cycles_and_the_arm_follows():
     r, clock, ticks = runner()
     cycle(r, clock, 10)
-    ref, payload = build_reference(ARM, {"theta": 0.4})
+    sched, payload = plan(ARM, {"theta": 0.4, "duration": 0.0}, np.array([0.0]), t0=clock.now() - r.t0)
     events = []
     r.notify = lambda kind, p: events.append((kind, p))
-    r.submit(SetReference(ref, payload))
+    r.submit(SetReference(ScheduleReference(sched), payload))
     sp = ticks.col("flexible_arm", "setpoint")
     assert (sp == sp[0]).all()            # nothing changes until the next cycle
     cycle(r, clock, 4000)
@@ -115,12 +115,15 @@ def test_smooth_move_is_quintic_from_the_current_reference():
     r, clock, ticks = runner(rig=SCARA)
     cycle(r, clock, 5)
     start = ticks.rows[-1][[telemetry.index("scara")[c] for c in ("sp_theta1", "sp_theta2", "sp_d3")]]
-    ref, p = build_reference(SCARA, {"theta1": 0.5, "theta2": 0.2, "d3": 0.3, "duration": 1.0})
-    r.submit(SetReference(ref, p))
-    cycle(r, clock, 1500)
+    sched, p = plan(SCARA, {"theta1": 0.5, "theta2": 0.2, "d3": 0.3, "duration": 1.0}, start, t0=0.005)
+    T = p["duration"]
+    assert T >= 1.0
+    r.submit(SetReference(ScheduleReference(sched), p))
+    cycle(r, clock, int(T * 1000) + 200)
     sp1 = ticks.col("scara", "sp_theta1")[5:]
-    assert sp1[0] == pytest.approx(start[0]) and sp1[500] == pytest.approx(0.25, abs=1e-3) and sp1[1000] == 0.5
-    assert (np.diff(sp1) >= -1e-12).all()
+    half = int(round(T * 500))
+    assert sp1[0] == pytest.approx(start[0]) and sp1[half] == pytest.approx((start[0] + 0.5) / 2, abs=2e-3)
+    assert sp1[-1] == pytest.approx(0.5) and (np.diff(sp1) >= -1e-12).all()
     x, y = ticks.col("scara", "x")[-1], ticks.col("scara", "y")[-1]
     from plant.scara.kinematics import forward
 
@@ -132,14 +135,15 @@ def test_controller_swap_keeps_state_and_is_logged():
     r, clock, ticks = runner()
     cycle(r, clock, 50)
     old = r.controller
-    new = old.with_gains({"kp": [5.0]})
+    change, _ = tweaked_gains(old.gains(), 2.0)
+    new = old.with_gains(change)
     events = []
     r.notify = lambda kind, p: events.append((kind, p))
-    r.submit(SetController(new, {"gains": new.gains()}))
+    r.submit(SetController(new, {"gains": change}))
     cycle(r, clock, 1)
-    assert r.controller is new and new.steps == 51
+    assert r.controller is new
     assert events == [("applied", {"kind": "gains", "t": pytest.approx(0.05), "cycle": 50,
-                                   "payload": {"gains": new.gains()}})]
+                                   "payload": {"gains": change}})]
 
 
 def test_stop_writes_zero_and_records_it():

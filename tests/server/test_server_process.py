@@ -7,8 +7,8 @@ import os
 import signal
 import time
 
+import numpy as np
 import pytest
-import standin
 
 from drivers import telemetry
 from plant.rig import dumps_rig, load_rig
@@ -16,14 +16,15 @@ from server import ring as rb
 from server.loop import STOP_REASONS, SetReference, Stop
 from server.process import LoopProcess, LoopSpec
 from server.settings import LoopSettings
-from server.setpoints import build_reference
+from server.setpoints import ScheduleReference, plan
+from srvhelp import controllers
 
 ARM = load_rig("flexarm-default")
 TORQUE = telemetry.index("flexible_arm")["torque"]
 
 
 def spec(ring, driver="sim", options=None, **kw):
-    return LoopSpec("test", dumps_rig(ARM), driver, options or {"seed": 0}, standin.make_controller("pd", ARM),
+    return LoopSpec("test", dumps_rig(ARM), driver, options or {"seed": 0}, controllers().make_controller("pd", ARM),
                     ring.name, LoopSettings(**kw), setpoint=[0.2])
 
 
@@ -54,8 +55,8 @@ def test_runs_commands_and_stops():
         if not started["scheduler"]["realtime"]:
             assert "not real-time" in started["scheduler"]["warning"]
         wait_rows(ring, 200)
-        ref, payload = build_reference(ARM, {"theta": 0.3})
-        proc.send(SetReference(ref, payload))
+        sched, payload = plan(ARM, {"theta": 0.3}, np.array([0.2]), t0=0.0)
+        proc.send(SetReference(ScheduleReference(sched), payload))
         assert wait_event(proc, "applied")["kind"] == "setpoint"
         proc.send(Stop("stopped", "test"))
         stopped = wait_event(proc, "stopped")

@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from srvhelp import OP, VI, VIEWER, controllers, make_settings, need, scaled_gains, start, stop_all, telemetry_until
+from srvhelp import OP, VI, VIEWER, controllers, make_settings, need, start, stop_all, telemetry_until, tweaked_gains
 
 need("sqlalchemy", "sqlalchemy")
 
@@ -29,7 +29,7 @@ def test_experiment_is_recorded_with_events_and_end_reason(client):
         sid = exp["session_id"]
         assert sid
         client.put(f"/api/experiments/{eid}/setpoint", json={"theta": 0.2}, headers=OP)
-        gains, _ = scaled_gains(client.get(f"/api/experiments/{eid}/gains", headers=VI).json()["gains"])
+        gains, _ = tweaked_gains(client.get(f"/api/experiments/{eid}/gains", headers=VI).json()["gains"])
         assert client.put(f"/api/experiments/{eid}/gains", json={"gains": gains}, headers=OP).status_code == 200
         time.sleep(0.6)
     finally:

@@ -6,7 +6,7 @@ import time
 
 import pytest
 
-from srvhelp import OP, VI, start, stop_all
+from srvhelp import OP, VI, start, stop_all, tweaked_gains
 
 
 @pytest.fixture(scope="module")
@@ -42,7 +42,7 @@ def test_bad_experiment_requests(client, eid, body, field, needle):
 
 
 @pytest.mark.parametrize("body,field,value,rule", [
-    ({"theta": 9.0}, "theta", 9.0, "soft limits"),
+    ({"theta": 9.0}, "theta", 9.0, "limits"),
     ({"theta": 0.1, "duration": -1}, "duration", -1, "greater than or equal"),
     ({"theta1": 0.1}, "theta1", 0.1, "flexible-arm setpoint"),
     ({"x": 0.1, "y": 0.1, "z": 0.1}, "x", 0.1, "flexible-arm setpoint"),
@@ -64,14 +64,15 @@ def test_non_finite_setpoint(client, eid, literal):
 
 def test_bad_gains(client, eid):
     gains = client.get(f"/api/experiments/{eid}/gains", headers=VI).json()["gains"]
-    key = next(iter(gains))
-    wrong_shape = {**gains, key: [[1.0, 2.0, 3.0]] * 7}
+    _, key = tweaked_gains(gains)
+    wrong_shape = {key: [[1.0, 2.0, 3.0]] * 7}
     d = detail(client.put(f"/api/experiments/{eid}/gains", json={"gains": wrong_shape}, headers=OP))
     assert key in d["msg"]
     d = detail(client.put(f"/api/experiments/{eid}/gains", content='{"gains": {"%s": [NaN]}}' % key,
                           headers={**OP, "content-type": "application/json"}))
     assert "NaN" in d["msg"] or "finite" in d["msg"]
-    d = detail(client.put(f"/api/experiments/{eid}/gains", json={"gains": gains, "weights": {"Q": [1]}}, headers=OP))
+    d = detail(client.put(f"/api/experiments/{eid}/gains", json={"gains": {key: 1.0}, "weights": {"Q": [1]}},
+                          headers=OP))
     assert "exactly one" in d["msg"]
     d = detail(client.put(f"/api/experiments/{eid}/gains", json={"gains": {key: "high"}}, headers=OP))
     assert key in d["msg"]
