@@ -38,6 +38,7 @@ import os
 import queue
 import re
 import threading
+from collections import deque
 from typing import Any, Iterator
 
 import numpy as np
@@ -52,6 +53,7 @@ FORMATS = {
     "toml": ("application/toml; charset=utf-8", "toml"),
 }
 CSV_BLOCK_ROWS = 16384
+CSV_THREADS = 2
 PARQUET_ROW_GROUP = 32768
 MAT_BLOCK_ROWS = 16384
 
@@ -192,6 +194,23 @@ def _blocks(store: SessionStore, info: dict[str, Any], rows: int) -> Iterator[np
     yield from _prefetch(produce(), depth=2)
 
 
+def _ordered_map(fn, items: Iterator[Any], workers: int) -> Iterator[Any]:
+    """``map(fn, items)`` on ``workers`` threads, results in order, at most ``workers`` in flight."""
+    if workers <= 1:
+        yield from map(fn, items)
+        return
+    from concurrent.futures import ThreadPoolExecutor
+
+    pending: deque = deque()
+    with ThreadPoolExecutor(workers, thread_name_prefix="export-format") as ex:
+        for x in items:
+            pending.append(ex.submit(fn, x))
+            if len(pending) >= workers:
+                yield pending.popleft().result()
+        while pending:
+            yield pending.popleft().result()
+
+
 def _prefetch(it: Iterator[Any], depth: int) -> Iterator[Any]:
     q: queue.Queue = queue.Queue(maxsize=depth)
     stop = threading.Event()
@@ -282,13 +301,18 @@ def csv_chunks(store: SessionStore, info: dict[str, Any]) -> Iterator[bytes]:
     opts = pacsv.WriteOptions(include_header=False)
     sel = np.flatnonzero(keep)
     labels = [f"c{j}" for j in range(len(sel))]
-    for b in _blocks(store, info, CSV_BLOCK_ROWS):
+
+    def text(b: np.ndarray) -> bytes:
         cols = np.ascontiguousarray(b[:, sel].T)   # one row per channel: rounding and Arrow use it in place
         r = round_significant(cols, 10)
         r[0] = round_significant(cols[0], 16)   # as Record.write_csv: sub-µs even for epoch times
         buf = io.BytesIO()
         pacsv.write_csv(pa.Table.from_arrays([pa.array(c) for c in r], names=labels), buf, opts)
-        yield buf.getvalue()
+        return buf.getvalue()
+
+    # formatting is the cost of a CSV download; numpy and Arrow release the
+    # GIL, so two blocks are formatted at once (in order, two in flight)
+    yield from _ordered_map(text, _blocks(store, info, CSV_BLOCK_ROWS), workers=CSV_THREADS)
 
 
 def _finite_columns(store: SessionStore, info: dict[str, Any], names: list[str]) -> list[bool]:
