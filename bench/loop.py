@@ -47,18 +47,9 @@ def serve(port: int, data_dir: str, ticks_dir: str, record: bool) -> None:
     from server.cli import listening_socket
     from server.settings import Settings
 
-    import importlib
-    import importlib.util
-
-    if importlib.util.find_spec("controllers.registry") is not None:
-        ctl = importlib.import_module("controllers")
-    else:                                  # until the controllers package lands: the tests' PD stand-in
-        sys.path.insert(0, str(ROOT / "tests" / "server"))
-        ctl = importlib.import_module("standin")
-
     settings = Settings(host="127.0.0.1", port=port, data_dir=Path(data_dir), operator_token=OPERATOR,
                         viewer_token=VIEWER, record_sessions=record)
-    app = create_app(settings, controllers=ctl)
+    app = create_app(settings)
 
     class KeepTicks:
         """Tick consumer: keeps every row and saves them when the experiment ends."""

@@ -103,7 +103,12 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
+        import asyncio
+
+        from server.process import warm_controllers
         from server.stream import TelemetryHub
+
+        asyncio.get_running_loop().run_in_executor(None, warm_controllers)   # the first start is quicker
 
         store = recordings = None
         if sessions_available():

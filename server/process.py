@@ -110,7 +110,7 @@ def loop_main(cmd_conn, evt_conn) -> None:
 
     for mod in ("numpy", "drivers.registry", "drivers.sim", "drivers.canopen", "plant.simulate", "server.loop"):
         importlib.import_module(mod)   # warm, before the spec arrives
-    _warm_controllers()
+    warm_controllers()
     _warm_kernels()
     try:
         spec = cmd_conn.recv()
@@ -121,7 +121,7 @@ def loop_main(cmd_conn, evt_conn) -> None:
     _run(spec, cmd_conn, evt_conn)
 
 
-def _warm_controllers() -> None:
+def warm_controllers() -> None:
     """Import the controllers package's modules, so unpickling the spec's controller is quick."""
     import importlib
     import pkgutil

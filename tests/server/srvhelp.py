@@ -33,16 +33,8 @@ def make_settings(data_dir, **kw):
 
 
 def controllers():
-    """The controllers package once it exists, else the local stand-in."""
-    import importlib.util
-
-    if importlib.util.find_spec("controllers.registry") is not None:
-        import controllers as real
-
-        return real
-    import standin
-
-    return standin
+    """The controllers package (make_controller, controller_names, trajectories)."""
+    return importlib.import_module("controllers")
 
 
 def start(client, rig="flexarm-default", driver="sim", controller=None, **body):
