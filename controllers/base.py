@@ -142,7 +142,7 @@ def matrix(field: str, value: Any, shape: tuple[int, ...], *, diag_ok: bool = Fa
     bad = ~np.isfinite(a)
     if bad.any():
         idx = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise GainError(field, value, f"entry {list(idx)} is {a[idx]!r}; every entry must be a finite number")
+        raise GainError(field, value, f"entry {list(idx)} is {float(a[idx])!r}; every entry must be a finite number")
     return a
 
 

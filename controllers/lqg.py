@@ -178,10 +178,10 @@ class ArmLqg(Controller):
         return ("K", "L", "M")
 
     # ---- design
-    def _checked(self, d: LqgDesign, force: bool) -> LqgDesign:
+    def _checked(self, d: LqgDesign, force: bool, where: str = "gains") -> LqgDesign:
         dm = self.model
         eigs = closed_loop_eigs(dm.A, dm.B, d.K, dm.C, d.M)
-        rho = stability_margin("gains", eigs, force)
+        rho = stability_margin(where, eigs, force)
         return replace(d, eigs=eigs, forced=rho >= 1.0)
 
     def _weights_from(self, weights: Mapping[str, Any], base: LqgDesign | None) -> tuple[dict, str | None]:
@@ -238,7 +238,7 @@ class ArmLqg(Controller):
         w, preset = self._weights_from(weights, base)
         K, _ = lqr_gain(dm.A, dm.B, w["Q"], w["R"])
         M = self._estimator(w)
-        return self._checked(LqgDesign(K=K, M=M, Ks=None, weights=w, preset=preset), force=False)
+        return self._checked(LqgDesign(K=K, M=M, Ks=None, weights=w, preset=preset), False, "weights")
 
 
 class ArmLqgKalman(ArmLqg):
@@ -333,7 +333,7 @@ class ArmLqgFinite(ArmLqg):
         steps = int(round(float(w["horizon"]) / dm.h))
         Ks = finite_horizon_gains(dm.A, dm.B, w["Q"], w["R"], w["S"], steps)
         M = self._estimator(w)
-        return self._checked(LqgDesign(K=K, M=M, Ks=Ks, weights=w, preset=preset), force=False)
+        return self._checked(LqgDesign(K=K, M=M, Ks=Ks, weights=w, preset=preset), False, "weights")
 
     def gains(self) -> dict[str, Any]:
         out = super().gains()

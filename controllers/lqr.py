@@ -91,6 +91,11 @@ def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> tupl
     except Exception as exc:  # python-control raises several types for an unsolvable DARE
         raise GainError("weights.Q", None, f"the Riccati equation has no stabilising solution ({exc}); "
                                            "Q must make the rigid mode (θ) and every flexible mode visible") from None
+    rho = float(np.max(np.abs(np.linalg.eigvals(A - B @ K))))
+    if rho >= 1.0:  # a mode Q does not see is left as it is: the rigid mode or an undamped one
+        raise GainError("weights.Q", None, f"the Riccati equation has no stabilising solution (largest "
+                                           f"closed-loop |eigenvalue| {rho:.6g}); Q must make the rigid mode (θ) "
+                                           "and every flexible mode visible")
     return np.asarray(K), np.asarray(P)
 
 

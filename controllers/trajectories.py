@@ -112,7 +112,7 @@ def validate_scara_setpoint(rig: ScaraRig, joints: Any = None, xyz: Any = None, 
     vals = np.array([_number(f"{field_name}[{i}]", e) for i, e in enumerate(v)])
     if joints is not None:
         for (name, (lo, hi)), val in zip(scara_joint_limits(rig).items(), vals):
-            if not lo - 1e-12 <= val <= hi + 1e-12:
+            if not lo <= val <= hi:
                 unit = "m" if name == "d3" else "rad"
                 raise SetpointError(f"joints.{name}", float(val), f"outside the limits [{lo:.4g}, {hi:.4g}] {unit}")
         return vals
