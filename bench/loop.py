@@ -151,7 +151,7 @@ def run_phase(base: str, port: int, seconds: float, clients: int, ticks_dir: Pat
     import httpx
 
     op = {"Authorization": f"Bearer {OPERATOR}"}
-    body = {"rig": "flexarm-default", "driver": "sim", "controller": "pd", "driver_options": {"seed": 0}}
+    body = {"rig": "flexarm-default", "driver": "sim", "controller": "lqr", "driver_options": {"seed": 0}}
     r = httpx.post(f"{base}/api/experiments", json=body, headers=op, timeout=60)
     r.raise_for_status()
     eid = r.json()["id"]

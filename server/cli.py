@@ -21,12 +21,25 @@ def run_serve(args: argparse.Namespace) -> int:
     import logging
 
     import uvicorn
+    from pydantic import ValidationError
 
     from server.app import create_app
     from server.settings import Settings, with_tokens
 
     overrides = {k: getattr(args, k) for k in ("host", "port") if getattr(args, k) is not None}
-    settings, generated = with_tokens(Settings(**overrides))
+    try:
+        settings, generated = with_tokens(Settings(**overrides))
+    except ValidationError as exc:
+        for e in exc.errors(include_url=False):
+            name = "ARMLAB_" + "__".join(str(p) for p in e["loc"]).upper()
+            print(f"armlab serve: error: {name} = {e.get('input')!r}: {e['msg']}", file=sys.stderr)
+        return 2
+    try:
+        sock = listening_socket(settings)
+    except OSError as exc:
+        print(f"armlab serve: error: cannot listen on {settings.host}:{settings.port}: {exc.strerror}",
+              file=sys.stderr)
+        return 2
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     app = create_app(settings)
     shown = "127.0.0.1" if settings.host in ("0.0.0.0", "::") else settings.host
@@ -47,7 +60,7 @@ def run_serve(args: argparse.Namespace) -> int:
               "command the rigs; tokens travel in clear text without TLS", file=sys.stderr)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level,
                             ws="websockets-sansio")
-    uvicorn.Server(config).run(sockets=[listening_socket(settings)])
+    uvicorn.Server(config).run(sockets=[sock])
     return 0
 
 

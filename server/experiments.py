@@ -103,6 +103,7 @@ class Experiment:
         self.scheduler: dict[str, Any] = {}
         self.setpoint: dict[str, Any] | None = None
         self.schedule: Any = None     # the last setpoint's plan (controllers.trajectories.Schedule)
+        self.warnings: list[str] = []
         self.events: list[dict[str, Any]] = []
         self.session_id: str | None = None
         self.consumers: list[Any] = []
@@ -245,8 +246,10 @@ class ExperimentManager:
         for factory in self.consumer_factories:
             try:
                 c = factory(exp)
-            except Exception:
+            except Exception as exc:   # the experiment runs on; the failure is shown in /api/status
                 log.exception("tick consumer factory %r failed for experiment %s", factory, exp.id)
+                exp.warnings.append(f"{getattr(factory, '__name__', type(factory).__name__)} failed: "
+                                    f"{type(exc).__name__}: {exc} (e.g. this experiment is not recorded)")
                 continue
             if c is not None:
                 exp.consumers.append(c)
@@ -303,8 +306,9 @@ class ExperimentManager:
     def _call(self, exp: Experiment, consumer: Any, method: str, *args: Any) -> None:
         try:
             getattr(consumer, method)(*args)
-        except Exception:
+        except Exception as exc:
             log.exception("experiment %s: tick consumer %r.%s failed; removed", exp.id, consumer, method)
+            exp.warnings.append(f"{type(consumer).__name__}.{method} failed: {type(exc).__name__}: {exc}; removed")
             if consumer in exp.consumers:
                 exp.consumers.remove(consumer)
 

@@ -29,8 +29,9 @@ def status(manager: Manager, _: Viewer) -> dict[str, Any]:
     warnings: list[str] = []
     for e in manager.running():
         loop = e.loop_stats()
-        if loop.get("warning") and loop["warning"] not in warnings:
-            warnings.append(loop["warning"])
+        for w in [loop.get("warning")] + [f"experiment {e.id}: {w}" for w in e.warnings]:
+            if w and w not in warnings:
+                warnings.append(w)
         exps.append({"id": e.id, "rig": e.rig_name, "kind": e.kind, "driver": e.driver,
                      "controller": e.controller_name, "state": e.state, "session_id": e.session_id,
                      "setpoint": e.setpoint, "loop": loop})

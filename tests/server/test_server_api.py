@@ -149,3 +149,24 @@ def test_two_rigs_scara_cartesian_setpoint_and_decimation(client):
     cyc = samples(tele, "cycle")
     assert (cyc % 10 == 0).all() and (np.diff(cyc) == 10).all()
     assert set(tele[-1]["samples"]) == {"t", "cycle", "theta1", "x"}
+
+
+def test_a_failing_tick_consumer_is_reported_not_fatal(client):
+    import fastapi
+
+    app = client.app
+    while not isinstance(app, fastapi.FastAPI):   # the test client may wrap the app
+        app = app.app
+    manager = app.state.manager
+
+    def broken(exp):
+        raise RuntimeError("store unreachable")
+
+    manager.consumer_factories.append(broken)
+    try:
+        eid = start(client)
+        status = client.get("/api/status", headers=VI).json()
+        assert any(eid in w and "store unreachable" in w for w in status["warnings"])
+        assert client.get(f"/api/experiments/{eid}", headers=VI).json()["state"] == "running"
+    finally:
+        manager.consumer_factories.remove(broken)
