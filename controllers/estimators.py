@@ -101,10 +101,13 @@ def torque_process_noise(B: np.ndarray, sigma_tau: float, floor: float = 1e-12) 
 class Estimator:
     """Steady-state estimator in the filter form (see the module docstring).
 
-    All buffers are allocated here; :meth:`correct` and :meth:`predict`
-    allocate nothing. The controllers run correction, control law and
-    prediction as one compiled call (``controllers.kernels.lqg_step``) on
-    these same buffers; the two methods are the readable reference.
+    All buffers are allocated here: ``W = [F | G | A | b]`` with
+    F = I − MC, G = MY (so x̂(k|k) = F x̂(k|k−1) + G y), and one state
+    vector ``buf`` = [x̂(k|k−1), x̂(k|k), last y, last setpoint, last u]
+    (``controllers.kernels``). The controllers run correction, control law
+    and prediction as one compiled call on these buffers
+    (``kernels.lqg_step``); :meth:`correct` and :meth:`predict` are the
+    readable reference, and allocate nothing either.
 
     Parameters
     ----------
@@ -114,18 +117,31 @@ class Estimator:
     """
 
     def __init__(self, A: np.ndarray, B: np.ndarray, C: np.ndarray, Y: np.ndarray, M: np.ndarray):
-        n = A.shape[0]
-        self.A = np.ascontiguousarray(A)
-        self.b = np.ascontiguousarray(B[:, 0])
+        n, ny = A.shape[0], Y.shape[1]
         self.C, self.Y, self.M = np.asarray(C), np.asarray(Y), np.asarray(M)
-        # x̂(k|k) = F x̂(k|k−1) + G y: the correction folded into two products
-        self.F = np.ascontiguousarray(np.eye(n) - M @ C)
-        self.G = np.ascontiguousarray(M @ Y)
-        self.x_pred = np.zeros(n)   # x̂(k|k−1)
-        self.x = np.zeros(n)        # x̂(k|k), the estimate the control law uses
+        self.W = np.ascontiguousarray(np.hstack([np.eye(n) - M @ C, M @ Y, A, B[:, :1]]))
+        self.buf = np.zeros(2 * n + ny + 2)
+        self._Cpinv = np.linalg.pinv(C)   # z → x with the unmeasured velocities at 0
+        self._views()
+
+    def _views(self) -> None:
+        n, ny = self.W.shape[0], self.Y.shape[1]
+        W, buf = self.W, self.buf
+        self.F, self.G, self.A, self.b = W[:, :n], W[:, n:n + ny], W[:, n + ny:2 * n + ny], W[:, 2 * n + ny]
+        self.x_pred = buf[:n]              # x̂(k|k−1)
+        self.x = buf[n:2 * n]              # x̂(k|k), the estimate the control law uses
+        self.y_last = buf[2 * n:2 * n + ny]
+        self.eps_last = buf[2 * n + 2:2 * n + ny]
         self._gy = np.zeros(n)
         self._bu = np.zeros(n)
-        self._Ypinv = np.linalg.pinv(C)   # z → x with unmeasured velocities at 0
+
+    def __getstate__(self) -> dict:
+        # views would pickle as independent copies: keep the owners, rebuild the views
+        return {k: self.__dict__[k] for k in ("C", "Y", "M", "W", "buf", "_Cpinv")}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._views()
 
     def correct(self, y: np.ndarray) -> np.ndarray:
         """x̂(k|k) from the driver's y (ny,); returns the internal buffer."""
@@ -142,10 +158,11 @@ class Estimator:
 
     def reset(self, y: np.ndarray) -> None:
         """Start at the measured θ, q̂, θ̇ with q̇ = 0 (no estimate jump at the next step)."""
-        self.x_pred[:] = self._Ypinv @ (self.Y @ np.asarray(y, dtype=float))
+        y = np.asarray(y, dtype=float)
+        self.x_pred[:] = self._Cpinv @ (self.Y @ y)
         self.x[:] = self.x_pred
+        self.y_last[:] = y
 
-    def load(self, x_pred: np.ndarray) -> None:
-        """Continue from another estimator's x̂(k|k−1)."""
-        self.x_pred[:] = x_pred
-        self.x[:] = x_pred
+    def load(self, other: "Estimator") -> None:
+        """Continue from another estimator of the same size (x̂(k|k−1), last y, setpoint, u)."""
+        self.buf[:] = other.buf

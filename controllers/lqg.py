@@ -15,6 +15,9 @@ the reference generator supplies its derivatives (θ̈_ref is not used).
 recursion, k counted in samples since the setpoint last changed (or since
 ``reset``); beyond the horizon it applies the steady-state gain, the limit
 of the recursion.
+
+The three lines run as one compiled call (``controllers.kernels.lqg_step``)
+on the estimator's buffers: ≈ 1.5 µs per step (bench/controller_step.py).
 """
 
 from __future__ import annotations
@@ -90,49 +93,51 @@ class ArmLqg(Controller):
         self._k = np.ascontiguousarray(d.K[0])
         self._kv_index = dm.n_modes + 1
         self._umax = dm.u_max
-        self._y = np.zeros(dm.Y.shape[1])
-        self._eps = self._y[2:]
         self._q = np.zeros(dm.n_modes)
         self._pinv = np.ascontiguousarray(dm.pinv)
-        self.u = 0.0
-        self.setpoint = 0.0
 
     # ---- hot path
     def step(self, y: np.ndarray, setpoint: np.ndarray) -> float:
         e = self._est
-        self.setpoint = setpoint[0]
-        u = lqg_step(e.F, e.G, e.A, e.b, self._gain(setpoint[0]), self._kv_index, y, setpoint, self._umax,
-                     e.x_pred, e.x)
-        self._y[:] = y
-        self.u = u
-        return u
+        return lqg_step(e.W, self._k, self._kv_index, self._umax, y, setpoint, e.buf)
 
-    def _gain(self, sp: float) -> np.ndarray:
-        return self._k
-
-    # ---- telemetry
+    # ---- telemetry and state
     @property
     def estimate(self) -> np.ndarray:
         return self._est.x
 
     @property
     def q_measured(self) -> np.ndarray:
-        np.dot(self._pinv, self._eps, out=self._q)
+        np.dot(self._pinv, self._est.eps_last, out=self._q)
         return self._q
 
-    # ---- state
+    @property
+    def last_y(self) -> np.ndarray:
+        """The measurement of the last step (or of ``reset``)."""
+        return self._est.y_last
+
+    @property
+    def u(self) -> float:
+        """The torque of the last step, N m."""
+        return float(self._est.buf[-1])
+
+    @property
+    def setpoint(self) -> float:
+        """The θ reference of the last step, rad."""
+        return float(self._est.buf[-2])
+
     def reset(self, y: np.ndarray) -> None:
         self._est.reset(y)
-        self._y[:] = y
 
     def transfer_state(self, old: Controller) -> None:
         est = getattr(old, "_est", None)
-        if isinstance(est, Estimator) and est.x_pred.shape == self._est.x_pred.shape:
-            self._est.load(est.x_pred)
-        elif getattr(old, "kind", None) == self.kind and getattr(old, "_y", None) is not None:
-            self.reset(old._y)
-        self.u = float(getattr(old, "u", 0.0))
-        self.setpoint = float(getattr(old, "setpoint", 0.0))
+        if isinstance(est, Estimator) and est.buf.shape == self._est.buf.shape:
+            self._est.load(est)
+            return
+        if getattr(old, "kind", None) == self.kind and getattr(old, "last_y", None) is not None:
+            self.reset(old.last_y)
+            self._est.buf[-2] = getattr(old, "setpoint", 0.0)
+            self._est.buf[-1] = getattr(old, "u", 0.0)
 
     # ---- gains
     def gains(self) -> dict[str, Any]:
@@ -294,14 +299,12 @@ class ArmLqgFinite(ArmLqg):
         self._make_rows()
 
     def step(self, y: np.ndarray, setpoint: np.ndarray) -> float:
-        if setpoint[0] != self.setpoint:
+        e = self._est
+        if setpoint[0] != e.buf[-2]:
             self.k = 0  # a new target starts a new horizon
-        return super().step(y, setpoint)
-
-    def _gain(self, sp: float) -> np.ndarray:
         k = self._rows[self.k if self.k < self._H else self._H]
         self.k += 1
-        return k
+        return lqg_step(e.W, k, self._kv_index, self._umax, y, setpoint, e.buf)
 
     def reset(self, y: np.ndarray) -> None:
         super().reset(y)

@@ -91,10 +91,15 @@ class ArmPd(Controller):
         self._y[:] = y
         self.integral = 0.0
 
+    @property
+    def last_y(self) -> np.ndarray:
+        """The measurement of the last step (or of ``reset``)."""
+        return self._y
+
     def transfer_state(self, old: Controller) -> None:
         self.u = float(getattr(old, "u", 0.0))
         self.setpoint = float(getattr(old, "setpoint", 0.0))
-        y = getattr(old, "_y", None)
+        y = getattr(old, "last_y", None)
         if y is not None and getattr(old, "kind", None) == self.kind:
             self._y[:] = y
         if isinstance(old, ArmPd):

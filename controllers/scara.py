@@ -28,7 +28,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from controllers.base import Controller, GainError, check_keys, jsonable, matrix, stability_margin
-from controllers.kernels import computed_torque, joint_pid, joint_reference
+from controllers import kernels
 from controllers.lqr import continuous_poles
 from plant.rig import ScaraRig
 from plant.scara.dynamics import scara_params
@@ -76,18 +76,32 @@ class _ScaraController(Controller):
             raise GainError("rig", getattr(rig, "name", rig), f"the {self.name} controller needs a SCARA rig")
         super().__init__(rig)
         p = scara_params(rig)
-        self._P = np.array([p.A, p.B, p.C, p.m3, p.gravity])
+        self._h = rig.sampling.period
+        self._P = np.array([p.A, p.B, p.C, p.m3, p.gravity, self._h])
         lim = rig.limits
         self._lim = np.array([lim.tau1, lim.tau2, lim.f3])
-        self._h = rig.sampling.period
         Jmin, _ = joint_inertias(rig)
         self._acc_jump = _JUMP_FACTOR * self._lim / Jmin
         self._u = np.zeros(3)
-        self._x = np.zeros(6)       # the joint state used: [q, q̇]
-        self._ref = np.zeros(9)     # the reference used: [q_r, q̇_r, q̈_r]
-        self._prev = np.zeros(3)
-        self._prev2 = np.zeros(3)
-        self._hist = np.zeros(1, dtype=np.int64)  # reference samples since the last jump
+        self._S = np.zeros(kernels.S_LEN)   # reference history, reference and state used, integral
+        self._views()
+
+    def _views(self) -> None:
+        S = self._S
+        self._prev, self._prev2 = S[kernels.S_PREV:kernels.S_PREV + 3], S[kernels.S_PREV2:kernels.S_PREV2 + 3]
+        self._ref = S[kernels.S_REF:kernels.S_REF + 9]     # [q_r, q̇_r, q̈_r]
+        self._x = S[kernels.S_X:kernels.S_X + 6]           # [q, q̇]
+        self.integral = S[kernels.S_INT:kernels.S_INT + 3]  # ∫e dt (PID), rad s, rad s, m s
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        for k in ("_prev", "_prev2", "_ref", "_x", "integral"):
+            del state[k]  # views of _S: rebuilt on load
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._views()
 
     @property
     def setpoint(self) -> np.ndarray:
@@ -105,12 +119,12 @@ class _ScaraController(Controller):
 
     def reset(self, y: np.ndarray) -> None:
         self._x[:] = y[:6]
-        self._hist[0] = 0
+        self._S[kernels.S_HIST] = 0.0
 
     def transfer_state(self, old: Controller) -> None:
         if isinstance(old, _ScaraController):
-            self._prev[:], self._prev2[:], self._hist[:] = old._prev, old._prev2, old._hist
-            self._x[:], self._u[:], self._ref[:] = old._x, old._u, old._ref
+            self._S[:kernels.S_INT] = old._S[:kernels.S_INT]
+            self._u[:] = old._u
 
     def _vec(self, field: str, value: Any) -> np.ndarray:
         return matrix(field, value, (3,))
@@ -127,7 +141,7 @@ class ComputedTorque(_ScaraController):
             weights = {"bandwidth": list(CT_BANDWIDTH), "damping": list(CT_DAMPING)}
             kp, kd = self._design(weights)
         self.kp, self.kd = tuple(map(float, kp)), tuple(map(float, kd))
-        self._kp, self._kd = np.array(self.kp), np.array(self.kd)
+        self._G = np.array([self.kp, self.kd, self._lim, self._acc_jump])
         self.weights, self.forced = weights, forced
 
     @staticmethod
@@ -136,8 +150,7 @@ class ComputedTorque(_ScaraController):
         return [o * o for o in om], [2.0 * z * o for z, o in zip(ze, om)]
 
     def step(self, y: np.ndarray, setpoint: np.ndarray) -> np.ndarray:
-        joint_reference(setpoint, self._prev, self._prev2, self._hist, self._h, self._acc_jump, self._ref)
-        computed_torque(self._P, self._kp, self._kd, self._lim, y, self._ref, self._x, self._u)
+        kernels.computed_torque_step(self._P, self._G, y, setpoint, self._S, self._u)
         return self._u
 
     def _eigs(self, kp, kd) -> np.ndarray:
@@ -183,10 +196,9 @@ class JointPid(_ScaraController):
                        "integral_ratio": PID_INTEGRAL_RATIO}
             kp, ki, kd = self._design(weights)
         self.kp, self.ki, self.kd = (tuple(map(float, g)) for g in (kp, ki, kd))
-        self._kp, self._ki, self._kd = np.array(self.kp), np.array(self.ki), np.array(self.kd)
-        self.weights, self.forced = weights, forced
-        self.integral = np.zeros(3)   # ∫e dt, rad s, rad s, m s
         self._gff = np.array([0.0, 0.0, self._P[3] * self._P[4]])  # m₃g on d₃
+        self._G = np.array([self.kp, self.ki, self.kd, self._gff, self._lim, self._acc_jump])
+        self.weights, self.forced = weights, forced
 
     def _design(self, w: Mapping[str, Any]) -> tuple[list[float], list[float], list[float]]:
         J, om, ze, ratio = self._Jmax, w["bandwidth"], w["damping"], float(w["integral_ratio"])
@@ -194,9 +206,7 @@ class JointPid(_ScaraController):
         return kp, [kp[j] * ratio * om[j] for j in range(3)], [2.0 * ze[j] * om[j] * J[j] for j in range(3)]
 
     def step(self, y: np.ndarray, setpoint: np.ndarray) -> np.ndarray:
-        joint_reference(setpoint, self._prev, self._prev2, self._hist, self._h, self._acc_jump, self._ref)
-        joint_pid(self._kp, self._ki, self._kd, self._gff, self._lim, self._h, y, self._ref, self._x,
-                  self.integral, self._u)
+        kernels.joint_pid_step(self._P, self._G, y, setpoint, self._S, self._u)
         return self._u
 
     def reset(self, y: np.ndarray) -> None:
