@@ -29,6 +29,9 @@ def make_settings(data_dir, **kw):
     from server.settings import Settings
 
     kw.setdefault("record_sessions", True)
+    # 5, the bound, rather than the default 3: on this shared 2-core VM the loop process with the
+    # in-process CAN emulator now and then misses 3 SYNC responses in a row while other suites run
+    kw.setdefault("loop", {"watchdog_cycles": 5})
     return Settings(operator_token=OPERATOR, viewer_token=VIEWER, data_dir=data_dir, **kw)
 
 
