@@ -134,6 +134,17 @@ def test_reset_starts_the_estimate_at_the_measurement_without_a_bump(name):
     np.testing.assert_allclose(ctl.q_measured, q, rtol=1e-9)
 
 
+def test_a_measurement_or_setpoint_of_the_wrong_size_is_an_error_not_garbage():
+    with pytest.raises(ValueError, match="theta_dot"):
+        make_controller("lqr", ARM).step(np.zeros(6), np.array([0.1]))
+    with pytest.raises(ValueError, match="setpoint"):
+        make_controller("lqr-kalman", ARM).step(np.zeros(5), np.zeros(0))
+    with pytest.raises(ValueError, match="setpoint"):
+        make_controller("computed-torque", SCARA).step(np.zeros(6), np.zeros(2))
+    with pytest.raises(ValueError, match="measurement"):
+        make_controller("pid", SCARA).step(np.zeros(3), np.zeros(3))
+
+
 def test_finite_horizon_gain_follows_the_setpoint_changes():
     ctl = make_controller("lqr-finite", ARM, weights={"horizon": 0.2})
     Ks = ctl.design.Ks
