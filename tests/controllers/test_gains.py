@@ -76,19 +76,21 @@ def test_gains_set_directly_take_effect_and_the_old_object_is_untouched(lqr):
     assert new is not lqr and new.gains()["K"] == K.tolist()
     assert new.gains()["set_directly"] == ["K"]
     assert np.allclose(new.gains()["L"], lqr.gains()["L"])          # L kept
-    # the thesis's own L (predictor form, 6×4) is accepted in the same format; it was
-    # designed for another arm, so it is checked like any other gain
+    # the thesis's own K and L come in the same format (predictor-form L, 6×4), but they were
+    # designed for another arm: on ours both are refused as unstable (docs/controllers.md)
     import csv
 
     from plant.thesis import data_dir
 
-    with open(data_dir() / "observer_L_gain.csv", newline="", encoding="utf-8") as f:
-        thesis_L = [[float(v) for v in row[1:]] for row in list(csv.reader(f))[1:]]
-    try:
-        applied = lqr.with_gains({"L": thesis_L})
-        assert np.allclose(applied.gains()["L"], thesis_L)
-    except GainError as exc:
-        assert "unstable" in str(exc)
+    def table(name):
+        with open(data_dir() / name, newline="", encoding="utf-8") as f:
+            return [[float(v) for v in row[1:]] for row in list(csv.reader(f))[1:]]
+
+    for key, name, rho in (("L", "observer_L_gain.csv", 1.286), ("K", "lqr_K_controller_gain.csv", 14.32)):
+        with pytest.raises(GainError, match=rf"magnitude {rho}"):
+            lqr.with_gains({key: table(name)})
+        forced = lqr.with_gains({key: table(name)}, force=True)
+        np.testing.assert_allclose(forced.gains()[key], table(name), rtol=1e-12, atol=1e-12)
 
 
 @pytest.mark.parametrize("weights, field, words", [
