@@ -12,7 +12,9 @@ Three measurements, one JSON object on stdout (progress on stderr):
   scratch schema dropped afterwards; ``null`` with a note if it does not answer.
 * ``loop_p99_idle_us`` / ``loop_p99_recording_us``: p99 of the actual loop
   period (µs) of a 1 kHz paced loop (sleep, then spin to each deadline) in a
-  subprocess, stepping the simulated arm, in the server's layout: the loop
+  subprocess, stepping the simulated arm, under SCHED_FIFO where the OS
+  grants it (as the server's loop process; ``--no-realtime`` to compare), in
+  the server's layout: the loop
   appends each tick to the shared-memory tick ring (``server.ring``) and this
   process reads the ring every 20 ms, as the server's pump does, with the
   recorder off (idle) and on. ``loop_p99_recording_same_process_us`` puts
@@ -31,7 +33,8 @@ Three measurements, one JSON object on stdout (progress on stderr):
 Goals: ≥ 200k samples/s, recording costs the loop ≤ 5 % at p99, a 10-minute
 download in ≤ 3 s with memory independent of length.
 
-Run: ``.venv/bin/python bench/sessions.py [--loop-seconds S] [--skip-postgres]``.
+Run: ``.venv/bin/python bench/sessions.py [--loop-seconds S] [--loop-rounds N] [--no-realtime]
+[--skip-postgres]``.
 """
 
 from __future__ import annotations
@@ -142,7 +145,7 @@ def write_rate(store, X: np.ndarray, codec: str | None = None) -> float:
 
 # --------------------------------------------------------------------------- loop cost
 LOOP_CHILD = r"""
-import json, sys, tempfile, time
+import json, os, sys, tempfile, time
 import numpy as np
 from drivers import telemetry
 from plant.rig import load_rig
@@ -151,6 +154,13 @@ from sessions.recorder import Recorder
 from sessions.store import SessionStore
 
 seconds, record = float(sys.argv[1]), sys.argv[2] == "1"
+policy = "SCHED_OTHER"
+if os.environ.get("ARMLAB_BENCH_REALTIME", "1") == "1":
+    try:                              # as the server's loop process (server/process.py)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(50))
+        policy = "SCHED_FIFO"
+    except (OSError, AttributeError):
+        pass
 ring = None
 if len(sys.argv) > 3:                 # the server's layout: ticks out through the shared-memory ring
     from server.ring import TickRing
@@ -192,7 +202,7 @@ dropped = 0
 if rec is not None:
     rec.close("stopped")
     dropped = rec.stats.dropped
-print(json.dumps({"periods": np.diff(starts).tolist(), "dropped": dropped}))
+print(json.dumps({"periods": np.diff(starts).tolist(), "dropped": dropped, "policy": policy}))
 if ring is not None:
     ring.close()
 """
@@ -262,12 +272,14 @@ def loop_cost(seconds: float, rounds: int) -> dict:
     modes = ("idle", "recording", "same_process")
     periods: dict[str, list] = {m: [] for m in modes}
     dropped = {m: 0 for m in modes}
+    policies = set()
     for r in range(rounds):
         for mode in modes:
             log(f"loop: round {r + 1}/{rounds}, {mode}, {seconds:g} s")
             d = _loop_run(seconds, True) if mode == "same_process" else _loop_via_ring(seconds, mode == "recording")
             periods[mode] += d["periods"]
             dropped[mode] += d["dropped"]
+            policies.add(d["policy"])
     p = {m: np.asarray(v) * 1e6 for m, v in periods.items()}
 
     def p99(a):
@@ -278,7 +290,7 @@ def loop_cost(seconds: float, rounds: int) -> dict:
     for m in modes:
         out[f"loop_p50_{m}_us"] = round(float(np.percentile(p[m], 50)), 1)
         out[f"loop_period_error_p99_{m}_us"] = p99(np.abs(p[m] - 1000.0))
-    out.update(loop_seconds_each=seconds * rounds, loop_dropped_samples=dropped)
+    out.update(loop_seconds_each=seconds * rounds, loop_dropped_samples=dropped, loop_policy=sorted(policies))
     return out
 
 
@@ -388,7 +400,9 @@ def downloads(base: np.ndarray) -> dict:
 # --------------------------------------------------------------------------- main
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--loop-seconds", type=float, default=10.0, help="per run; 2 runs each of off and on")
+    ap.add_argument("--loop-seconds", type=float, default=5.0, help="per run")
+    ap.add_argument("--loop-rounds", type=int, default=4, help="rounds of idle / recording / same-process runs")
+    ap.add_argument("--no-realtime", action="store_true", help="run the loop without SCHED_FIFO")
     ap.add_argument("--skip-postgres", action="store_true")
     args = ap.parse_args()
     os.environ.setdefault("NUMBA_CACHE_DIR", str(ROOT / ".cache" / "numba"))
@@ -417,7 +431,9 @@ def main() -> None:
             finally:
                 drop()
             log(f"postgres: {result['write_samples_per_s_postgres']} samples/s")
-    result.update(loop_cost(args.loop_seconds, rounds=2))
+    if args.no_realtime:
+        os.environ["ARMLAB_BENCH_REALTIME"] = "0"
+    result.update(loop_cost(args.loop_seconds, rounds=args.loop_rounds))
     idle = result["loop_p99_idle_us"]
     result["loop_recording_cost_p99"] = round(result["loop_p99_recording_us"] / idle - 1, 4)
     result["loop_recording_cost_p99_same_process"] = round(result["loop_p99_recording_same_process_us"] / idle - 1, 4)
