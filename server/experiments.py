@@ -113,6 +113,7 @@ class Experiment:
         self.rate_hz = rig.sampling.rate
         self._started: asyncio.Future | None = None
         self._ended = asyncio.Event()
+        self._attached = asyncio.Event()   # consumers attached (or never will be): the end may proceed
         self._pump: asyncio.Task | None = None
 
     @property
@@ -173,6 +174,12 @@ class ExperimentManager:
         self.estop: dict[str, Any] = {"latched": False, "since": None, "by": None, "stopped": []}
         self._pool = LoopPool(warm=warm)
         self._closing = False
+        self._tasks: set[asyncio.Task] = set()   # keep references: the loop holds tasks only weakly
+
+    def _spawn(self, coro) -> None:
+        task = asyncio.get_running_loop().create_task(coro)
+        self._tasks.add(task)
+        task.add_done_callback(self._tasks.discard)
 
     # ---- lookup
     def get(self, exp_id: str) -> Experiment:
@@ -232,16 +239,19 @@ class ExperimentManager:
             exp.proc.send(LoopSpec(exp.id, dumps_rig(rig), exp.driver, exp.driver_options, ctl, exp.ring.name,
                                    self.settings.loop))
         except Exception as exc:
+            exp._attached.set()
             self._discard(exp)
             raise DeviceError(f"could not start the loop process: {exc}") from exc
         loop.add_reader(exp.proc.events.fileno(), self._on_readable, exp)
         try:
             await asyncio.wait_for(asyncio.shield(exp._started), self.settings.loop.start_timeout_s)
         except asyncio.TimeoutError:
+            exp._attached.set()
             await self._finish(exp, "error", "the loop process did not start in time")
             raise DeviceError(f"experiment {exp.id}: the loop process did not start within "
                               f"{self.settings.loop.start_timeout_s:g} s") from None
         except DeviceError:
+            exp._attached.set()
             raise
         for factory in self.consumer_factories:
             try:
@@ -254,6 +264,7 @@ class ExperimentManager:
             if c is not None:
                 exp.consumers.append(c)
         exp._pump = asyncio.create_task(self._pump_ticks(exp), name=f"pump-{exp.id}")
+        exp._attached.set()
         return exp
 
     def _discard(self, exp: Experiment) -> None:
@@ -274,8 +285,7 @@ class ExperimentManager:
             asyncio.get_running_loop().remove_reader(conn.fileno())
             if exp.running:
                 code = exp.proc.proc.exitcode
-                asyncio.create_task(self._finish(exp, "error", f"the loop process exited unexpectedly "
-                                                               f"(exit code {code})"))
+                self._spawn(self._finish(exp, "error", f"the loop process exited unexpectedly (exit code {code})"))
 
     def _handle(self, exp: Experiment, kind: str, payload: dict) -> None:
         if kind == "started":
@@ -290,7 +300,7 @@ class ExperimentManager:
             err = payload.get("error", "driver failed to open")
             if exp._started and not exp._started.done():
                 exp._started.set_exception(DeviceError(f"driver {exp.driver!r} could not open: {err}"))
-            asyncio.create_task(self._finish(exp, "error", err, failed=True))
+            self._spawn(self._finish(exp, "error", err, failed=True))
         elif kind in ("applied", "refused"):
             ev = {"kind": payload.get("kind"), "t": payload.get("t"), "cycle": payload.get("cycle"),
                   "applied": kind == "applied", "payload": payload.get("payload"), "error": payload.get("error")}
@@ -300,8 +310,8 @@ class ExperimentManager:
                 self._call(exp, c, "on_event", ev["t"], ev["kind"] if kind == "applied" else f"{ev['kind']}-refused",
                            ev["payload"] if kind == "applied" else {"error": ev["error"]})
         elif kind == "stopped":
-            asyncio.create_task(self._finish(exp, payload.get("reason", "stopped"), payload.get("detail", ""),
-                                             t=payload.get("t")))
+            self._spawn(self._finish(exp, payload.get("reason", "stopped"), payload.get("detail", ""),
+                                     t=payload.get("t")))
 
     def _call(self, exp: Experiment, consumer: Any, method: str, *args: Any) -> None:
         try:
@@ -335,11 +345,9 @@ class ExperimentManager:
         exp._ended.set()
         if exp._started and not exp._started.done():
             exp._started.set_exception(DeviceError(detail))
+        await exp._attached.wait()   # an end in the first cycles still reaches every consumer, ring intact
         if exp._pump is not None:
-            await exp._pump      # last rows to every consumer
-        for c in list(exp.consumers):
-            self._call(exp, c, "on_event", t, "stopped", {"reason": exp.end_reason, "detail": detail})
-            self._call(exp, c, "on_end", exp.end_reason, detail)
+            await self._end_consumers(exp, t)
         if exp.proc is not None:
             try:
                 asyncio.get_running_loop().remove_reader(exp.proc.events.fileno())
@@ -351,6 +359,13 @@ class ExperimentManager:
             ring.unlink()
             ring.close()
         log.info("experiment %s ended: %s %s", exp.id, exp.end_reason, detail)
+
+    async def _end_consumers(self, exp: Experiment, t: float | None) -> None:
+        """Last rows, the stop event and the end to every consumer (once the pump exists)."""
+        await exp._pump
+        for c in list(exp.consumers):
+            self._call(exp, c, "on_event", t, "stopped", {"reason": exp.end_reason, "detail": exp.end_detail})
+            self._call(exp, c, "on_end", exp.end_reason, exp.end_detail)
 
     async def wait_ended(self, exp: Experiment, timeout: float = 5.0) -> bool:
         try:

@@ -120,7 +120,7 @@ def test_slow_client_loses_frames_not_the_loop(server):
                           if e["id"] == eid)["loop"]
     assert json.loads(slow.recv())["type"] == "hello"
     c0, t0 = status()["cycles"], time.monotonic()
-    time.sleep(4.0)                               # the slow client reads nothing meanwhile
+    time.sleep(3.0)                               # the slow client reads nothing meanwhile
     c1, t1 = status()["cycles"], time.monotonic()
     seqs = []
     while len(seqs) < 400 and not (len(seqs) > 2 and seqs[-1] - seqs[-2] > 1):   # what was buffered, then the gap

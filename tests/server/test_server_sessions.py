@@ -81,3 +81,18 @@ def test_sessions_left_open_are_marked_crashed_at_start_up(tmp_path):
 def _clean(client):
     yield
     stop_all(client)
+
+
+def test_an_experiment_ending_in_its_first_cycles_is_still_recorded(client, channel):
+    r = client.post("/api/experiments", json={"rig": "flexarm-default", "driver": "canopen", "controller": "pd",
+                                              "driver_options": {"channel": channel, "emulator": {"silence_after": 2}}},
+                    headers=OP)
+    assert r.status_code == 201, r.text
+    eid = r.json()["id"]
+    deadline = time.monotonic() + 20
+    while (exp := client.get(f"/api/experiments/{eid}", headers=VI).json())["state"] == "running":
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
+    assert exp["end_reason"] == "driver-timeout"
+    info = wait_closed(client, exp["session_id"])
+    assert info["end_reason"] == "driver-timeout" and 2 <= info["n_samples"] <= 10
