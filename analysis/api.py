@@ -103,7 +103,7 @@ class AnalysisResult:
                       "normalised by each channel's noise",
             "horizon_s": fam.horizon * self.data.h,
             "noise_std": dict(zip(self.data.outputs, map(float, self.data.sigma))),
-            "noise_floor_cost": round(disc.noise_floor, 6),
+            "noise_floor_cost": round(float(np.mean(disc.noise_floor)), 6),
             "structure": self.structure,
         }
         if isinstance(self.rig, FlexArmRig):

@@ -68,6 +68,7 @@ class Evaluation:
     cost_channels : (n_y,) the same per channel
     cost_halves : (2,) first and second half of the scored samples
     residual : (m,) normalised errors, flattened (for least squares)
+    halves_channels : (2, n_y) cost per half and channel
     pred : (n, n_y) piecewise k-step predictions
     innov : (n, n_y) one-step innovations
     """
@@ -76,6 +77,7 @@ class Evaluation:
     cost_channels: np.ndarray
     cost_halves: np.ndarray
     residual: np.ndarray
+    halves_channels: np.ndarray  # (2, n_y): cost per half and channel
     pred: np.ndarray
     innov: np.ndarray
     states: np.ndarray
@@ -148,7 +150,7 @@ class ArmFamily:
         the plant, y(k) − offsets = C Aᵏ x₀ + (forced response), stacked over
         ``INIT_S`` seconds and weighted by the channel scales, gives x₀.
         """
-        A, B, C, _ = arm_linear_system(plant)
+        A, B, C, _ = arm_linear_system(self._linear(plant))
         iu = int(plant.params.ip[ak.I_U])
         offsets = plant.params.offsets
         K = max(20, min(int(INIT_S / self.data.h), self.data.n // 4))
@@ -164,8 +166,28 @@ class ArmFamily:
             xf = A @ xf + B * U[k]
         O = (rows * w[None, :, None]).reshape(-1, A.shape[0])
         rhs = ((self.Y[:K] - _pad(offsets, C.shape[0]) - forced) * w).ravel()
-        x, *_ = np.linalg.lstsq(O, rhs, rcond=None)
+        # a little ridge towards the state read off the first sample keeps badly
+        # observable directions (a stiff rotor mode, a lag state) where they belong
+        y = self.Y[0]
+        q = (strain_inverse(plant.model.C_eps).pinv @ (y[2:] - offsets)
+             if plant.model.C_eps.shape[0] >= plant.model.n_modes else np.zeros(plant.model.n_modes))
+        direct = np.delete(plant.initial_state(theta=y[0], theta_dot=y[1], q=q), iu)
+        lam = 1e-3 * np.linalg.norm(O, 2)
+        x, *_ = np.linalg.lstsq(np.vstack([O, lam * np.eye(A.shape[0])]),
+                                np.concatenate([rhs, lam * direct]), rcond=None)
         return np.insert(x, iu, U[0])
+
+    def _linear(self, plant: ak.ArmPlant) -> ak.ArmPlant:
+        """The plant whose linear part the filter and the initial state use.
+
+        A dead band has no linear part (rotor and hub decouple, the hub becomes
+        unobservable): linearise with the mesh engaged, a spring of the contact
+        stiffness, which has the same state layout.
+        """
+        t = plant.truth
+        if t.backlash > 0.0:
+            return self.plant(replace(t, backlash=0.0, compliance=float(plant.params.fp[ak.F_KB])))
+        return plant
 
     def gain(self, plant: ak.ArmPlant) -> np.ndarray:
         """Steady-state filter gain of the plant's linear part (cached on a coarse grid).
@@ -181,10 +203,7 @@ class ArmFamily:
                       amp_time_constant=_q(t.amp_time_constant), compliance=_q(t.compliance))
         K = self._gains.get(key)
         if K is None:
-            lin = plant
-            if t.backlash > 0.0:
-                # the dead band has no linear part: take the gain of the engaged mesh
-                lin = self.plant(replace(t, backlash=0.0, compliance=float(plant.params.fp[ak.F_KB])))
+            lin = self._linear(plant)
             A, _, C, G = arm_linear_system(lin)
             K = with_slot(kalman_gain(A, C, G, self.data.sigma, self.sigma_tau), lin.n_aug,
                           int(lin.params.ip[ak.I_U]))
@@ -205,11 +224,13 @@ class ArmFamily:
         arm_filter_predict(plant.params, K, self.initial_state(plant, U), U, self.Y, self.horizon, self.burn,
                            pred, innov, states)
         r = (self.Y[self.burn:] - pred[self.burn:]) / self.data.scale
+        if not np.all(np.isfinite(r)):  # a model that blows up on this record is infinitely wrong
+            r = np.full_like(r, 1e150)
         r2 = r * r
         ch = r2.mean(axis=0)
         k = self.half - self.burn
-        halves = np.array([r2[:k].mean(), r2[k:].mean()])
-        return Evaluation(float(ch.mean()), ch, halves, r.ravel(), pred, innov, states, truth)
+        hc = np.vstack([r2[:k].mean(axis=0), r2[k:].mean(axis=0)])
+        return Evaluation(float(ch.mean()), ch, hc.mean(axis=1), r.ravel(), hc, pred, innov, states, truth)
 
     def free_run(self, ev: Evaluation) -> np.ndarray:
         """Open-loop simulation from the filtered state at the end of the burn-in (drifts: shown, not scored)."""

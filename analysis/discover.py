@@ -11,7 +11,10 @@
    significant part of the error: at least ``MIN_GAIN`` of the current cost,
    at least ``MIN_HALF_GAIN`` in *each half* of the record (a spurious
    effect that fits a transient in one half does not help the other), and
-   only while the current error is clearly above the noise floor. Then
+   only while the current error is clearly above the noise floor — or, since
+   an effect often shows in a few channels while something unexplained
+   dominates the others, at least ``CHANNEL_GAIN`` of one channel's error
+   where that channel is well above its noise, in both halves. Then
    screening starts again on top of the new model. Bending modes beyond the
    model (``LAST_RESORT``) are added only when nothing else is significant:
    every real beam has them, and where sharp torque changes excite them they
@@ -40,6 +43,9 @@ from plant.effects import Effect
 
 MIN_GAIN = 0.15        # of the current cost
 MIN_HALF_GAIN = 0.05   # in each half of the record
+CHANNEL_GAIN = 0.5     # or: half of one channel's error …
+CHANNEL_MARGIN = 3.0   # … where that channel is clearly above its noise …
+CHANNEL_HALF_GAIN = 0.2  # … in both halves, the total not getting worse
 NOISE_MARGIN = 1.6     # the current cost must exceed this × the noise floor
 FULL_FITS_FIRST = 4    # leaders fitted fully in the first round
 FULL_FITS_LATER = 2
@@ -126,6 +132,8 @@ def screen(engine: Engine, base: list[Effect], sig: Signature, ctx: Context, r0:
         return Fit(sig, grid[i], evs[i].cost, evs[i].cost_halves, evs[i])
     probe = sig.probe(ctx)
     p = probe.size
+    reg = getattr(engine.family, "regression", None)
+    start = reg([sig.id]).get(sig.id) if reg is not None and not base else None
     vs = []
     for j in range(p):
         v = np.zeros(p)
@@ -138,6 +146,10 @@ def screen(engine: Engine, base: list[Effect], sig: Signature, ctx: Context, r0:
     ev = engine.evaluate(_effects(base, sig, v1, ctx))
     # keep the better of the probe and the Gauss–Newton step (the error is not always linear)
     cands = [(ev.cost, v1, ev)] + [(e.cost, v, e) for e, v in zip(evs, vs)]
+    if start is not None:
+        v2 = _clip(sig, start, ctx)
+        e2 = engine.evaluate(_effects(base, sig, v2, ctx))
+        cands.append((e2.cost, v2, e2))
     c, v, e = min(cands, key=lambda t: t[0])
     return Fit(sig, v, c, e.cost_halves, e)
 
@@ -213,15 +225,18 @@ def refine(engine: Engine, base: list[Effect], fit: Fit, ctx: Context, r0: np.nd
     if sig.vector == ("count",):
         v = fit.vector
     elif not sig.smooth:
-        f = lambda x: engine.evaluate(_effects(base, sig, np.array([x]), ctx)).cost  # noqa: E731
+        # bracket the best grid point by its neighbours and search in log space
+        # (the grids are geometric and the valleys narrow: a resonance must line up)
         grid = sorted(float(g[0]) for g in sig.grid(ctx))
         x0 = float(fit.vector[0])
         i = int(np.argmin([abs(g - x0) for g in grid]))
-        a = grid[i - 1] if i > 0 else lo[0]
-        b = grid[i + 1] if i + 1 < len(grid) else hi[0]
-        res = minimize_scalar(f, bounds=(max(a, lo[0]), min(b, hi[0])), method="bounded",
-                              options={"xatol": 0.02 * max(abs(x0), 1e-9), "maxiter": 6})
-        v = np.array([res.x]) if res.fun <= fit.cost else fit.vector
+        a = grid[i - 1] if i > 0 else max(lo[0], 0.5 * grid[0])
+        b = grid[i + 1] if i + 1 < len(grid) else min(hi[0], 2.0 * grid[-1])
+        a, b = max(a, lo[0], 1e-12), min(b, hi[0])
+        f = lambda z: engine.evaluate(_effects(base, sig, np.array([np.exp(z)]), ctx)).cost  # noqa: E731
+        res = minimize_scalar(f, bounds=(np.log(a), np.log(b)), method="bounded",
+                              options={"xatol": 0.003, "maxiter": 14})
+        v = np.array([np.exp(res.x)]) if res.fun <= fit.cost else fit.vector
     elif sig.probe(ctx).size == 1 and r0 is not None:
         v, J = _secant(engine, base, sig, ctx, fit, r0)
         J = None if J is None else J[:, None]
@@ -262,7 +277,7 @@ def finalize(fit: Fit, ctx: Context) -> Fit:
     return fit
 
 
-def significant(cur, new, noise_floor: float, effect: str | None = None) -> bool:
+def significant(cur, new, noise_floor, effect: str | None = None) -> bool:
     """Is ``new`` a significant improvement over ``cur`` (module docstring, step 4)?
 
     Modes beyond the model (``LAST_RESORT``) must clear a higher bar: an
@@ -270,11 +285,20 @@ def significant(cur, new, noise_floor: float, effect: str | None = None) -> bool
     would add (truncation); only a mode that is clearly excited counts.
     """
     last = effect in LAST_RESORT
-    if cur.cost <= (LAST_RESORT_MARGIN if last else NOISE_MARGIN) * noise_floor:
+    floor = float(np.mean(noise_floor))
+    if cur.cost > (LAST_RESORT_MARGIN if last else NOISE_MARGIN) * floor:
+        gain = (cur.cost - new.cost) / cur.cost
+        half = (cur.cost_halves - new.cost_halves) / np.maximum(cur.cost_halves, 1e-300)
+        if gain >= (LAST_RESORT_GAIN if last else MIN_GAIN) and np.min(half) >= MIN_HALF_GAIN:
+            return True
+    if last or new.cost > cur.cost:
         return False
-    gain = (cur.cost - new.cost) / cur.cost
-    half = (cur.cost_halves - new.cost_halves) / np.maximum(cur.cost_halves, 1e-300)
-    return bool(gain >= (LAST_RESORT_GAIN if last else MIN_GAIN) and np.min(half) >= MIN_HALF_GAIN)
+    per = np.broadcast_to(np.asarray(noise_floor, float), cur.cost_channels.shape)
+    above = cur.cost_channels > CHANNEL_MARGIN * np.maximum(per, 1e-12)
+    gain_c = (cur.cost_channels - new.cost_channels) / np.maximum(cur.cost_channels, 1e-300)
+    half_c = (cur.halves_channels - new.halves_channels) / np.maximum(cur.halves_channels, 1e-300)
+    ok = above & (gain_c >= CHANNEL_GAIN) & (half_c.min(axis=0) >= CHANNEL_HALF_GAIN)
+    return bool(ok.any())
 
 
 def error_reduction(base_cost: float, cost: float) -> float:
@@ -291,7 +315,7 @@ class Discovery:
     verdict: list[Fit]               # in the order added (final, jointly refitted values)
     ladder: list[tuple[str, object]]  # ("nominal", ev), (id, ev) …
     final: object
-    noise_floor: float
+    noise_floor: np.ndarray          # per channel, in cost units
     evaluations: int
 
 
@@ -303,7 +327,7 @@ def make_context(family, nominal_ev, windows_fn) -> Context:
 def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature] | None = None) -> Discovery:
     sigs = [s for s in (signatures or SIGNATURES).values() if family.kind in s.kinds]
     data = family.data
-    noise_floor = float(np.mean((data.sigma / data.scale) ** 2))
+    noise_floor = (data.sigma / data.scale) ** 2  # per channel
     prog = engine.progress
 
     base_ev = engine.evaluate([])
@@ -318,10 +342,10 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     best = _pick(first, base_ev, noise_floor)
     remaining = [s for s in sigs]
     rnd = 1
+    selected_next = None
     while best is not None and significant(cur, best.evaluation, noise_floor, best.sig.id):
-        selected.append(best)
+        selected = selected_next if selected_next is not None else _joint_refit(engine, [*selected, best], ctx)
         remaining = [s for s in remaining if s.id != best.sig.id]
-        selected = _joint_refit(engine, selected, ctx)
         cur = engine.evaluate([f.effect for f in selected])
         ladder.append((best.sig.id, cur))
         prog(min(0.6 + 0.1 * rnd, 0.9), f"added {best.sig.id}; looking for more")
@@ -329,7 +353,24 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
             break
         ctx_r = make_context(family, cur, windows_fn)
         fits = _screen_round(engine, [f.effect for f in selected], remaining, ctx_r, cur, FULL_FITS_LATER, None, None)
+        trials = {}
+        for i, f in enumerate(fits):  # effects that explain the same residual must be re-estimated together
+            jt = _joint_trial(engine, selected, f.sig, ctx)
+            if jt is not None and jt[0].cost < f.cost:
+                fits[i] = jt[0]
+                trials[f.sig.id] = [*jt[1], jt[0]]
+        fits.sort(key=lambda f: f.cost)
+        for f in fits[:FULL_FITS_LATER]:
+            joint = _joint_refit(engine, trials.get(f.sig.id, [*selected, f]), ctx)
+            ev = engine.evaluate([g.effect for g in joint])
+            trials[f.sig.id] = joint
+            f.cost, f.halves, f.evaluation = ev.cost, ev.cost_halves, ev
+        fits.sort(key=lambda f: f.cost)
         best = _pick(fits, cur, noise_floor)
+        if best is not None and best.sig.id in trials:
+            selected_next = trials[best.sig.id]
+        else:
+            selected_next = None
         rnd += 1
     selected = _backward(engine, selected, ctx, noise_floor)
     final = engine.evaluate([f.effect for f in selected]) if selected else base_ev
@@ -353,6 +394,23 @@ def _pick(fits: list[Fit], cur, noise_floor: float) -> Fit | None:
     return sig[0] if sig else fits[0]
 
 
+def _joint_trial(engine, selected: list[Fit], sig: Signature, ctx) -> tuple[Fit, list[Fit]] | None:
+    """Candidate and selected effects re-estimated together by the family's regression, if it has one."""
+    reg = getattr(engine.family, "regression", None)
+    if reg is None or not sig.smooth or not all(f.sig.smooth for f in selected):
+        return None
+    est = reg([f.sig.id for f in selected] + [sig.id])
+    if sig.id not in est or any(f.sig.id not in est for f in selected):
+        return None
+    sel = [finalize(Fit(f.sig, _clip(f.sig, est[f.sig.id], ctx), 0.0, np.zeros(2), None, f.vector_sigma, True), ctx)
+           for f in selected]
+    v = _clip(sig, est[sig.id], ctx)
+    ev = engine.evaluate([g.effect for g in sel] + [Effect(sig.id, sig.to_params(v, ctx))])
+    for g in sel:
+        g.cost, g.halves, g.evaluation = ev.cost, ev.cost_halves, ev
+    return finalize(Fit(sig, v, ev.cost, ev.cost_halves, ev), ctx), sel
+
+
 def _screen_round(engine, base, sigs, ctx, cur, n_full, p0, p1) -> list[Fit]:
     fits = engine.map(lambda s: finalize(screen(engine, base, s, ctx, cur.residual), ctx), sigs)
     fits.sort(key=lambda f: f.cost)
@@ -371,28 +429,103 @@ def _screen_round(engine, base, sigs, ctx, cur, n_full, p0, p1) -> list[Fit]:
 
 
 def _joint_refit(engine, selected: list[Fit], ctx) -> list[Fit]:
-    """Refit each selected effect with the others held, once round (coordinate descent)."""
+    """Refit the selected effects together.
+
+    Non-smooth effects (dead band, clip level, compliance, mode count) are
+    refined one at a time with the others held; then all smooth parameters are
+    fitted jointly by bounded least squares — effects that explain the same
+    residual (Coulomb friction on the quill and a payload's weight, viscous
+    friction and damping) must move together, or the first one in keeps what
+    belongs to the second.
+    """
     if len(selected) < 2:
         return selected
     out = list(selected)
     for i, f in enumerate(out):
+        if f.sig.smooth:
+            continue
         others = [g.effect for j, g in enumerate(out) if j != i]
-        ev = engine.evaluate([*others, f.effect])
-        cur = Fit(f.sig, f.vector, ev.cost, ev.cost_halves, ev, f.vector_sigma, f.full, f.params)
-        out[i] = finalize(refine(engine, others, cur, ctx, engine.evaluate(others).residual), ctx)
+        out[i] = finalize(refine(engine, others, _refit_start(engine, others, f), ctx,
+                                 engine.evaluate(others).residual), ctx)
+    smooth = [i for i, f in enumerate(out) if f.sig.smooth]
+    if not smooth:
+        return out
+    fixed = [f.effect for i, f in enumerate(out) if i not in smooth]
+    sizes = [out[i].vector.size for i in smooth]
+    cuts = np.cumsum([0] + sizes)
+    lo = np.concatenate([out[i].sig.bounds(ctx)[0] for i in smooth])
+    hi = np.concatenate([out[i].sig.bounds(ctx)[1] for i in smooth])
+    scale = np.concatenate([np.maximum(np.abs(out[i].sig.probe(ctx)), 1e-12) for i in smooth])
+
+    def effects(x):
+        return fixed + [Effect(out[i].sig.id, out[i].sig.to_params(x[cuts[k]:cuts[k + 1]], ctx))
+                        for k, i in enumerate(smooth)]
+
+    def fun(x):
+        return engine.evaluate(effects(x)).residual
+
+    def jac(x):
+        r = fun(x)
+        cols = []
+        for j in range(x.size):
+            hstep = max(0.05 * abs(x[j]), 0.05 * scale[j], 1e-12)
+            w = x.copy()
+            w[j] = x[j] + hstep if x[j] + hstep <= hi[j] else x[j] - hstep
+            cols.append((engine.evaluate(effects(w)).residual - r) / (w[j] - x[j]))
+        return np.column_stack(cols)
+
+    x0 = np.concatenate([out[i].vector for i in smooth])
+    reg = getattr(engine.family, "regression", None)
+    if reg is not None:
+        est = reg([out[i].sig.id for i in smooth])
+        if all(out[i].sig.id in est for i in smooth):
+            xr = np.concatenate([est[out[i].sig.id] for i in smooth])
+            if engine.evaluate(effects(np.clip(xr, lo, hi))).cost < engine.evaluate(effects(x0)).cost:
+                x0 = xr
+    span = hi - lo
+    x0 = np.minimum(np.maximum(np.clip(x0, lo, hi), lo + 1e-9 * span), hi - 1e-9 * span)
+    sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale=scale, method="trf", max_nfev=6,
+                        xtol=1e-3, ftol=1e-4)
+    ev = engine.evaluate(effects(sol.x))
+    if ev.cost > engine.evaluate(effects(x0)).cost:
+        return out
+    ny = len(engine.family.data.outputs)
+    try:
+        cov = float(np.mean(ev.residual**2)) * _tau(ev.residual, ny) * np.linalg.pinv(sol.jac.T @ sol.jac)
+        sig_all = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    except (np.linalg.LinAlgError, ValueError):
+        sig_all = None
+    for k, i in enumerate(smooth):
+        f = out[i]
+        v = sol.x[cuts[k]:cuts[k + 1]]
+        out[i] = finalize(Fit(f.sig, v, ev.cost, ev.cost_halves, ev,
+                              None if sig_all is None else sig_all[cuts[k]:cuts[k + 1]], True), ctx)
     return out
 
 
 def _backward(engine, selected: list[Fit], ctx, noise_floor) -> list[Fit]:
-    """Drop any selected effect the others make redundant."""
+    """Drop any selected effect the others, refitted without it, make redundant.
+
+    Forward selection can take an effect that mimics a later one (a dead band
+    with its stiff mesh looks like a compliant drive): once the later one is in,
+    the first may no longer be needed.
+    """
     changed = True
     while changed and len(selected) > 1:
         changed = False
         full = engine.evaluate([f.effect for f in selected])
         for i, f in enumerate(selected):
-            without = engine.evaluate([g.effect for j, g in enumerate(selected) if j != i])
+            rest = [g for j, g in enumerate(selected) if j != i]
+            rest = _joint_refit(engine, rest, ctx) if len(rest) > 1 else [
+                finalize(refine(engine, [], _refit_start(engine, [], rest[0]), ctx, engine.evaluate([]).residual), ctx)]
+            without = engine.evaluate([g.effect for g in rest])
             if not significant(without, full, noise_floor, f.sig.id):
-                selected = [g for j, g in enumerate(selected) if j != i]
+                selected = rest
                 changed = True
                 break
     return selected
+
+
+def _refit_start(engine, base: list[Effect], f: Fit) -> Fit:
+    ev = engine.evaluate([*base, f.effect])
+    return Fit(f.sig, f.vector, ev.cost, ev.cost_halves, ev, f.vector_sigma, f.full, f.params)

@@ -33,6 +33,7 @@ class Evaluation:
     cost_channels: np.ndarray
     cost_halves: np.ndarray
     residual: np.ndarray
+    halves_channels: np.ndarray  # (2, n_y): cost per half and channel
     pred: np.ndarray
     innov: np.ndarray
     states: np.ndarray
@@ -52,6 +53,7 @@ class ScaraFamily:
         self.Y = np.ascontiguousarray(data.Y)
         self.nsub = sk.default_substeps(rig, data.h)
         self.half = self.burn + (data.n - self.burn) // 2
+        self._reg = None
         # windows start from the measured state with its rates smoothed (the rate noise
         # would otherwise integrate into every window's angle error)
         win = max(5, int(0.01 / data.h) | 1)
@@ -80,8 +82,12 @@ class ScaraFamily:
         r2 = r * r
         ch = r2.mean(axis=0)
         k = self.half - self.burn
-        return Evaluation(float(ch.mean()), ch, np.array([r2[:k].mean(), r2[k:].mean()]), r.ravel(),
-                          pred, Y - pred, Y, truth)
+        hc = np.vstack([r2[:k].mean(axis=0), r2[k:].mean(axis=0)])
+        return Evaluation(float(ch.mean()), ch, hc.mean(axis=1), r.ravel(), hc, pred, Y - pred, Y, truth)
+
+    def regression(self, ids: list[str]) -> dict[str, np.ndarray]:
+        """Linear estimates of effect vectors (see :func:`regression`)."""
+        return regression(self, ids)
 
     def free_run(self, ev: Evaluation) -> np.ndarray:
         params = sk.pack_params(self.rig, payload=ev.truth.payload, viscous=ev.truth.viscous,
@@ -90,6 +96,65 @@ class ScaraFamily:
         out = np.array(ev.pred, copy=True)
         out[self.burn:] = X[:-1]
         return out
+
+
+def _regressors(family: ScaraFamily) -> dict[str, np.ndarray]:
+    """Inverse-dynamics residual and the regressors of the SCARA's linear-in-parameter effects.
+
+    Standard robot parameter identification: τ − τ_nom(q, q̇, q̈) = m_p ∂τ/∂m₃
+    + Tᵢ sign(q̇ᵢ) + bᵢ q̇ᵢ, where the payload enters linearly (it adds to m₃ in
+    A, B, C and the quill's weight, physics-notes §5), so ∂τ/∂m₃ is the
+    difference of two inverse-dynamics evaluations.
+    """
+    if getattr(family, "_reg", None) is None:
+        w = torque_residual(family)
+        data = family.data
+        q = data.Y[:, :3]
+        p0, p1 = scara_params(family.rig), scara_params(family.rig, payload=1.0)
+        dm = np.array([inverse_dynamics(q[i], w["qd"][i], w["qdd"][i], p1)
+                       - inverse_dynamics(q[i], w["qd"][i], w["qdd"][i], p0) for i in range(data.n)])
+        w["dm"] = dm
+        family._reg = w
+    return family._reg
+
+
+def regression(family: ScaraFamily, ids: list[str]) -> dict[str, np.ndarray]:
+    """Joint least-squares estimates of the named effects' vectors from the torque residual.
+
+    Samples where a joint is (nearly) at rest are left out of that joint's
+    equation: there static friction can take any value up to Tᵢ.
+    """
+    w = _regressors(family)
+    r, v, dm = w["tau_res"], w["qd"], w["dm"]
+    n = r.shape[0]
+    cols, owners = [], []
+    if "payload" in ids:
+        cols.append(dm)
+        owners.append(("payload", 0))
+    for j in range(3):
+        if "joint_coulomb_friction" in ids:
+            c = np.zeros((n, 3))
+            c[:, j] = np.sign(v[:, j])
+            cols.append(c)
+            owners.append(("joint_coulomb_friction", j))
+        if "joint_viscous_friction" in ids:
+            c = np.zeros((n, 3))
+            c[:, j] = v[:, j]
+            cols.append(c)
+            owners.append(("joint_viscous_friction", j))
+    if not cols:
+        return {}
+    scale = np.maximum(r.std(axis=0), 1e-9)
+    moving = np.abs(v) > 0.02 * np.maximum(np.abs(v).max(axis=0), 1e-9)
+    wgt = moving / scale  # (n, 3)
+    X = np.stack([(c * wgt).ravel() for c in cols], axis=1)
+    y = (r * wgt).ravel()
+    theta, *_ = np.linalg.lstsq(X, y, rcond=None)
+    out: dict[str, np.ndarray] = {}
+    for (eid, j), val in zip(owners, theta):
+        size = 1 if eid == "payload" else 3
+        out.setdefault(eid, np.zeros(size))[j] = max(float(val), 0.0)
+    return out
 
 
 def torque_residual(family: ScaraFamily, ev=None) -> dict[str, np.ndarray]:

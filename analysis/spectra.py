@@ -37,6 +37,32 @@ def peak_frequency(x: np.ndarray, h: float, fmin: float = 0.5) -> float:
     return float(f[sel][np.argmax(p[sel])]) if sel.any() else float("nan")
 
 
+def peaks(x: np.ndarray, h: float, fmin: float, count: int = 3) -> list[float]:
+    """The ``count`` largest spectral peaks of x (n,) above ``fmin`` Hz, finely resolved.
+
+    A Hann-windowed periodogram of the whole record (resolution 1/T) with
+    quadratic interpolation of each peak: a lightly damped mode's frequency to
+    a small fraction of a bin, which matters when a mode rings through tens of
+    cycles in every prediction window.
+    """
+    x = np.asarray(x, float).ravel()
+    x = x - x.mean()
+    n = len(x)
+    P = np.abs(np.fft.rfft(x * np.hanning(n))) ** 2
+    f = np.fft.rfftfreq(n, h)
+    lp = np.log(P + 1e-300)
+    cand = [i for i in range(2, len(P) - 2) if f[i] >= fmin and P[i] >= P[i - 1] and P[i] >= P[i + 1]
+            and P[i] >= P[i - 2] and P[i] >= P[i + 2]]
+    cand.sort(key=lambda i: -P[i])
+    out = []
+    for i in cand[:count]:
+        a, b, c = lp[i - 1], lp[i], lp[i + 1]
+        den = a - 2 * b + c
+        d = 0.5 * (a - c) / den if den != 0 else 0.0
+        out.append(float(f[i] + d * (f[1] - f[0])))
+    return out
+
+
 def lag_estimate(ctx) -> dict:
     """Time by which the measurement lags the prediction, s (least squares on e ≈ −d·dŷ/dt)."""
     fam, data, ev = ctx.family, ctx.data, ctx.nominal

@@ -36,6 +36,6 @@ SIGNATURE = Signature(
     to_params=lambda v, ctx: {"width": float(v[0])},
     probe=lambda ctx: np.array([0.005]),
     bounds=lambda ctx: (np.array([0.0]), np.array([0.2])),
-    grid=lambda ctx: [np.array([w]) for w in (0.002, 0.008, 0.03, 0.1)],
+    grid=lambda ctx: [np.array([w]) for w in np.geomspace(5e-4, 0.1, 9)],
     smooth=False, evidence=evidence, explain=explain,
 )

@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from analysis.signatures.base import Signature, before_after, fmt
-from analysis.spectra import peak_frequency
+from analysis.spectra import mode_frequencies, peak_frequency, peaks
+from plant.effects import Effect
 
 
 def evidence(ctx) -> dict:
@@ -26,11 +27,64 @@ def explain(fit: dict, ev: dict, ctx) -> str:
             + before_after(fit))
 
 
+def _frequencies(ctx, k: float) -> np.ndarray:
+    """Undamped mode frequencies (Hz) of the model with a compliant drive of stiffness k."""
+    fam = ctx.family
+    p = fam.plant(fam.truth([Effect("hub_compliance", {"stiffness": float(k)})]))
+    lam = np.linalg.eigvals(p.params.Minv @ p.params.Kz)
+    lam = np.sort(lam.real[lam.real > 1e-9])
+    return np.sqrt(lam) / (2 * np.pi)
+
+
+def _matching(ctx, f_peak: float) -> float | None:
+    """The stiffness whose rotor mode (the mode a rigid drive lacks) sits at f_peak."""
+    ks = np.geomspace(0.5, 1e5, 160)
+    nominal = mode_frequencies(ctx.family)
+    best, err = None, np.inf
+    for k in ks:
+        f = _frequencies(ctx, k)
+        # the new mode: the one farthest from every nominal beam mode
+        new = f[np.argmax([np.min(np.abs(fi - nominal)) if nominal.size else fi for fi in f])]
+        e = abs(np.log(new / f_peak))
+        if e < err:
+            best, err = k, e
+    if best is None or err > 0.1:
+        return None
+    lo, hi = best / 1.06, best * 1.06  # bisection on the monotone rotor-mode frequency
+    for _ in range(40):
+        mid = np.sqrt(lo * hi)
+        f = _frequencies(ctx, mid)
+        new = f[np.argmax([np.min(np.abs(fi - nominal)) if nominal.size else fi for fi in f])]
+        lo, hi = (mid, hi) if new < f_peak else (lo, mid)
+    return float(np.sqrt(lo * hi))
+
+
+def _grid(ctx):
+    """Log-spaced stiffnesses, plus those that put the rotor mode on a peak of the θ̇ residual.
+
+    An undamped rotor mode rings through tens of cycles per prediction window,
+    so the error is small only within ~1 % of the right stiffness: only a start
+    derived from the measured ringing frequency lands in that valley.
+    """
+    fam = ctx.family
+    # stiffer than this puts the rotor mode beyond 80 % of Nyquist: not identifiable at this rate
+    J = ctx.rig.motor.rotor_inertia_or_default(ctx.rig.hub.inertia)
+    k_max = J * (2 * np.pi * 0.4 / ctx.data.h) ** 2
+    ks = [k for k in np.geomspace(8.0, 8000.0, 10) if k <= k_max]
+    e = ctx.data.Y[fam.burn:, 1] - ctx.nominal.pred[fam.burn:, 1]
+    fmin = 1.2 * float(mode_frequencies(fam).max(initial=1.0))
+    for fp in peaks(e, ctx.data.h, fmin=fmin, count=3):
+        k = _matching(ctx, fp)
+        if k is not None:
+            ks.append(k)
+    return [np.array([1.0 / k]) for k in sorted(ks, reverse=True)]
+
+
 SIGNATURE = Signature(
     id="hub_compliance", kinds=("flexible_arm",), vector=("flexibility",),
     to_params=lambda v, ctx: {"stiffness": float(1.0 / max(v[0], 1e-5))},
     probe=lambda ctx: np.array([1.0 / 300.0]),
     bounds=lambda ctx: (np.array([1e-5]), np.array([2.0])),
-    grid=lambda ctx: [np.array([1.0 / k]) for k in (2000.0, 300.0, 60.0, 12.0)],
+    grid=lambda ctx: _grid(ctx),
     smooth=False, evidence=evidence, explain=explain,
 )

@@ -29,7 +29,7 @@ def explain(fit: dict, ev: dict, ctx) -> str:
 
 def _grid(ctx):
     um = _umax(ctx)
-    return [np.array([f * um]) for f in (0.35, 0.6, 0.8, 0.95)]
+    return [np.array([f * um]) for f in np.geomspace(0.05, 0.97, 9)]
 
 
 SIGNATURE = Signature(

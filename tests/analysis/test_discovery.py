@@ -1,0 +1,221 @@
+"""Discovery on records with hidden effects (issue 3, "Must show").
+
+Records come from two generators: armlab's own plant (``plant.simulate``) with
+the effect injected, and an independent finite-element arm (``fe_arm``: a
+finer beam, linear, its own smooth friction law, its own delay and noise),
+so the analysis is tested on data from a model richer than its nominal one.
+Parameters, excitations (open- and closed-loop), noise levels and seeds
+vary across the cases.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis.api import analyze
+from plant.excitation import excitation
+from plant.rig import load_rig, with_values
+from plant.scara.dynamics import scara_params
+from plant.simulate import simulate
+
+sys.path.insert(0, str(Path(__file__).parent))
+from fe_arm import FEArm  # noqa: E402
+
+ARM = load_rig("flexarm-default")
+SCARA = load_rig("chula2-default")
+NOISY = with_values(ARM, {"sensors.tach_noise": 0.3, "sensors.strain_noise": 3e-6})
+PEAK = ARM.motor.peak_torque
+
+
+def _clip(u):
+    return float(np.clip(u, -PEAK, PEAK))
+
+
+def bang(k, t, y):  # bang-bang setpoint, stiff PD: excites the higher modes
+    ref = 0.8 * np.sign(np.sin(2 * np.pi * 0.25 * t))
+    return _clip(4.0 * (ref - y[0]) - 0.6 * y[1])
+
+
+def smooth(k, t, y):  # smooth tracking
+    ref = 0.6 * np.sin(2 * np.pi * 0.2 * t) + 0.3 * np.sin(2 * np.pi * 0.53 * t)
+    return _clip(6.0 * (ref - y[0]) - 0.8 * y[1])
+
+
+def wide(k, t, y):  # a slow sweep over more than a radian (tilt needs range in θ)
+    ref = 1.2 * np.sin(2 * np.pi * 0.15 * t)
+    return _clip(5.0 * (ref - y[0]) - 0.8 * y[1])
+
+
+def steps(k, t, y):  # setpoint steps, softer PD
+    ref = [0.0, 1.0, 0.3, -0.5, 0.8, 0.0][int(t / 2.0) % 6]
+    return _clip(3.0 * (ref - y[0]) - 0.5 * y[1])
+
+
+def scara_track(k, t, y):
+    ref = np.array([0.6 * np.sin(2 * np.pi * 0.2 * t), 0.5 * np.sin(2 * np.pi * 0.31 * t + 1),
+                    0.25 + 0.1 * np.sin(2 * np.pi * 0.25 * t)])
+    u = np.array([400.0, 150.0, 2000.0]) * (ref - y[:3]) - np.array([60.0, 20.0, 200.0]) * y[3:]
+    u[2] += scara_params(SCARA).m3 * SCARA.gravity
+    return np.clip(u, [-300, -100, -500], [300, 100, 500])
+
+
+def _open(name, seed, amplitude=None):
+    return excitation(ARM, name, 8.0, amplitude=amplitude, seed=seed)
+
+
+_CACHE: dict = {}
+
+
+def run(key, rig, inputs, effects=(), duration=8.0, seed=0, gen_rig=None):
+    if key not in _CACHE:
+        rec = simulate(gen_rig or rig, inputs, duration, list(effects), seed=seed)
+        _CACHE[key] = analyze(rig, rec).to_json()
+    return _CACHE[key]
+
+
+def _param(out, effect, name):
+    for e in out["effects"]:
+        if e["effect"] == effect:
+            return e["params"][name]
+    for c in out["candidates"]:
+        if c["effect"] == effect:
+            return c["params"][name]
+    raise AssertionError(f"{effect} not in the result")
+
+
+SINGLE = [
+    # (effect, truth, generator, param, true value)
+    ("hub_coulomb_friction", "hub_coulomb_friction:torque=0.035", ("bang", 1), "torque", 0.035),
+    ("hub_viscous_friction", "hub_viscous_friction:coefficient=0.06", ("smooth", 2), "coefficient", 0.06),
+    ("modal_damping", "modal_damping:ratio=0.015", ("pulses", 3), "ratio", 0.015),
+    ("extra_mode", "extra_mode:count=1", ("bang", 4), "count", 1),
+    ("tip_payload", "tip_payload:mass=0.05", ("steps", 5), "mass", 0.05),
+    ("amplifier_lag", "amplifier_lag:time_constant=0.006", ("prbs", 6), "time_constant", 0.006),
+    ("torque_saturation", "torque_saturation:limit=1.2", ("bang", 7), "limit", 1.2),
+    ("sensor_delay", "sensor_delay:delay=0.005", ("smooth", 8), "delay", 0.005),
+    ("gauge_offset", "gauge_offset:offsets=[3e-5;-1e-5;2e-5]", ("steps", 9), "offsets", [3e-5, -1e-5, 2e-5]),
+    ("base_tilt", "base_tilt:angle=0.04", ("wide", 10), "angle", 0.04),
+    ("hub_compliance", "hub_compliance:stiffness=200", ("pulses", 11), "stiffness", 200.0),
+    ("backlash", "backlash:width=0.008", ("chirp", 12), "width", 0.008),
+]
+CONTROLLERS = {"bang": bang, "smooth": smooth, "wide": wide, "steps": steps}
+
+
+def _inputs(gen):
+    name, seed = gen
+    if name in CONTROLLERS:
+        return CONTROLLERS[name]
+    amp = 0.3 if name == "chirp" else None  # the backlash needs torque reversals with some force
+    return _open(name, seed, amp)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect,truth,gen,param,value", SINGLE, ids=[s[0] for s in SINGLE])
+def test_each_arm_effect_is_named_first(effect, truth, gen, param, value):
+    rig = NOISY if effect in ("hub_viscous_friction", "tip_payload") else ARM  # noisier sensors for some
+    out = run(("single", effect), ARM, _inputs(gen), [truth], seed=gen[1], gen_rig=rig)
+    assert out["candidates"][0]["effect"] == effect
+    assert out["verdict"][:1] == [effect]
+    got = _param(out, effect, param)
+    if isinstance(value, list):
+        assert np.allclose(got, value, rtol=0.25, atol=0.25 * max(abs(v) for v in value))
+    else:
+        assert got == pytest.approx(value, rel=0.25)
+    assert out["final"]["cost"] < 0.5 * out["baseline"]["cost"]
+
+
+SCARA_SINGLE = [
+    ("joint_viscous_friction", "joint_viscous_friction:coefficients=[8;3;20]", "coefficients", [8, 3, 20]),
+    ("joint_coulomb_friction", "joint_coulomb_friction:torques=[4;2;6]", "torques", [4, 2, 6]),
+    ("payload", "payload:mass=1.5", "mass", 1.5),
+    ("sensor_delay", "sensor_delay:delay=0.006", "delay", 0.006),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("effect,truth,param,value", SCARA_SINGLE, ids=[s[0] for s in SCARA_SINGLE])
+def test_each_scara_effect_is_named_first(effect, truth, param, value):
+    out = run(("scara", effect), SCARA, scara_track, [truth], seed=20 + len(effect))
+    assert out["candidates"][0]["effect"] == effect and out["verdict"][:1] == [effect]
+    got = _param(out, effect, param)
+    assert np.allclose(got, value, rtol=0.25)
+
+
+PAIRS = [
+    (("hub_coulomb_friction:torque=0.04", "modal_damping:ratio=0.01"), "bang", 31),
+    (("sensor_delay:delay=0.004", "gauge_offset:offsets=[2e-5;2e-5;-1e-5]"), "steps", 32),
+    (("tip_payload:mass=0.04", "hub_viscous_friction:coefficient=0.05"), "smooth", 33),
+]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("truth,ctrl,seed", PAIRS, ids=["+".join(t.split(":")[0] for t in p[0]) for p in PAIRS])
+def test_two_effects_are_both_named(truth, ctrl, seed):
+    out = run(("pair",) + truth, ARM, CONTROLLERS[ctrl], truth, seed=seed)
+    assert set(out["verdict"]) == {t.split(":")[0] for t in truth}
+    assert [s["step"] for s in out["ladder"]][0] == "nominal"
+    fits = [s["fit_percent"] for s in out["ladder"]]
+    assert fits == sorted(fits)  # every step of the ladder helps
+
+
+@pytest.mark.slow
+def test_two_scara_effects():
+    out = run(("scara-pair",), SCARA, scara_track, ["joint_coulomb_friction:torques=[3;1;4]", "payload:mass=1.0"],
+              seed=41)
+    assert set(out["verdict"]) == {"joint_coulomb_friction", "payload"}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", ["own-bang", "own-prbs-noisy", "scara", "fe-smooth", "fe-smooth-noisy"])
+def test_no_hidden_effect_gives_an_empty_verdict(case):
+    if case == "own-bang":
+        out = run(("none", case), ARM, bang, seed=51)
+    elif case == "own-prbs-noisy":
+        out = run(("none", case), ARM, _open("prbs", 52), seed=52, gen_rig=NOISY)
+    elif case == "scara":
+        out = run(("none", case), SCARA, scara_track, seed=53)
+    else:
+        rec = FEArm(ARM).simulate(smooth, 8.0, seed=54, noise_scale=2.0 if case.endswith("noisy") else 1.0)
+        out = analyze(ARM, rec).to_json()
+    assert out["verdict"] == [], out["candidates"][0]
+    assert not any(c["significant"] for c in out["candidates"])
+
+
+@pytest.mark.slow
+def test_finer_beam_hit_by_torque_steps_shows_its_higher_modes_and_nothing_else():
+    """A real beam has modes beyond any truncation. Setpoint steps through a stiff PD put torque
+    jumps of several N m on the hub, which ring the finer beam's third and higher modes well above
+    the gauge noise: the analysis reports exactly that (modes beyond the model) and no physical
+    effect, because there is none."""
+    rec = FEArm(ARM).simulate(steps, 8.0, seed=54, colored=True)
+    out = analyze(ARM, rec).to_json()
+    assert out["verdict"] == ["extra_mode"]
+    assert "no combination of the model's 2 mode" in out["candidates"][0]["explanation"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["coulomb", "viscous", "offsets"])
+def test_hidden_effect_in_a_finer_independent_model(kind):
+    """The FE arm (24 elements, linear, tanh friction) with a hidden effect: named first, within 25 %."""
+    fe = FEArm(ARM)
+    kw = {"coulomb": dict(coulomb=0.05), "viscous": dict(viscous=0.04),
+          "offsets": dict(offsets=[2e-5, 0.0, -1.5e-5])}[kind]
+    rec = fe.simulate(smooth if kind != "offsets" else steps, 8.0, seed=60, **kw)
+    out = analyze(ARM, rec).to_json()
+    effect = {"coulomb": "hub_coulomb_friction", "viscous": "hub_viscous_friction", "offsets": "gauge_offset"}[kind]
+    assert out["verdict"][:1] == [effect]
+    if kind == "coulomb":
+        assert _param(out, effect, "torque") == pytest.approx(0.05, rel=0.25)
+    elif kind == "viscous":
+        assert _param(out, effect, "coefficient") == pytest.approx(0.04, rel=0.25)
+    else:
+        assert np.allclose(_param(out, effect, "offsets"), [2e-5, 0.0, -1.5e-5], atol=5e-6)
+
+
+def test_finer_model_frequencies_are_the_exact_hub_free_ones():
+    """Sanity of the independent generator: its modes are the exact ones of physics-notes §2."""
+    assert FEArm(ARM).frequencies_hz()[:3] == pytest.approx([9.4232, 25.1454, 49.5986], rel=2e-4)
