@@ -333,6 +333,10 @@ def build_arm_plant(rig: FlexArmRig, truth: ArmTruth | None = None, h: float | N
         lag_rows(A, i_tau, i_u, truth.amp_time_constant)
 
     nsub = _substeps(truth, max(J_m, 1e-12), h, k_contact)
+    # the linear part is exact at any step, but the remainder is sampled through
+    # e^{Ah/2}: keep the fastest linear mode below ωh = 2 per sub-step
+    w_max = float(np.sqrt(max(np.max(np.abs(np.linalg.eigvals(Minv @ K))), 0.0)))
+    nsub = max(nsub, math.ceil(w_max * h / 2.0))
     hs = h / nsub
     E_half = expm(A * hs / 2)
     E_full = E_half @ E_half
