@@ -19,6 +19,7 @@ from armlab import __version__
 COMMAND_MODULES = (
     "armlab.plant_cli",
     "analysis.cli",
+    "analysis.identify.cli",
     "controllers.cli",
     "server.cli",
     "drivers.cli",

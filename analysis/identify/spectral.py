@@ -7,27 +7,29 @@ squares, applied as a lab does on every new arm:
 1. **Segment.** The free vibration starts where the strain energy peaks
    after the last change of the commanded torque (a release after a move),
    or anywhere in the record if the torque never settles (a tap on a hub
-   held by a controller).
-2. **Spectrum.** x(t) e^{−σ_w t} (an exponential window, standard for decays)
-   is transformed with zero padding. A mode x = A e^{−σt} cos(ω_d t + φ)
-   then has |X(ω)|² ∝ 1/((ω_n² − ω²)² + 4σ_t²ω²) with σ_t = σ + σ_w: the
-   window adds a *known* decay, which is subtracted. The physical resolution
-   is 1/T (T the segment length); the bin spacing of the padded transform is
-   much finer, and peaks are interpolated (parabola through log|X|²).
-3. **Half-power bandwidth.** Around each peak a zoom DFT (scipy's chirp-z
-   ``zoom_fft``) on a grid 1/20 of the bandwidth finds f₁, f₂ with
-   |X|² = ½ max: σ_t = π(f₂ − f₁), ζ_hp = (σ_t − σ_w)/ω_n. The peak of |X|²
-   lies at ω_pk² = ω_n² − σ² − σ_t², so ω_n = √(ω_pk² + σ² + σ_t²) exactly
-   for one mode.
-4. **Logarithmic decrement.** The channel is band-passed around the mode
-   (zero-phase Butterworth, order 4), the half-cycle extrema above 6× the
-   in-band noise are taken, and ln A = c − σt is fitted by weighted least
-   squares (weights A², the inverse variance of ln A): δ = σT_d,
-   ζ_ld = δ/√(4π² + δ²) = σ/ω_n, with a 95 % interval. The extrema's times
-   give the damped frequency by a second straight-line fit.
+   held by a controller). Mean and linear trend are removed.
+2. **Spectrum.** x(t) e^{−σ_w t}, σ_w = ln 100 / T (an exponential window,
+   standard for decays: the signal is at most 1 % at the end, so truncation
+   leaks little), zero-padded 4×. Physical resolution 1/T (T the segment
+   length), bin f_s/n_fft.
+3. **Peel-off detection.** The strongest line standing 15 dB over the noise
+   floor (median of the spectrum / ln 2, per gauge) and within 50 dB of the
+   strongest mode is fitted (``decay.fit_mode``: the exact DFT of a damped
+   sinusoid, all gauges at once), subtracted in the time domain, and the
+   spectrum recomputed. Each mode is then refitted with all the others
+   subtracted. (Found by prominence alone, a weaker mode beside a strong,
+   lightly damped one hides in its Lorentzian skirt.)
+4. **Peak interpolation and half-power bandwidth,** per gauge, on a zoom DFT
+   (chirp-z ``zoom_fft``) of the windowed mode with σ_w = max(0, ln 100/T − σ):
+   a mode has |X(ω)|² ∝ 1/((ω_n² − ω²)² + 4σ_t²ω²), σ_t = σ + σ_w, so the
+   peak (parabola through log|X|²) lies at ω_pk² = ω_n² − σ² − σ_t², and the
+   half-power points f₁, f₂ give σ_t = π(f₂ − f₁), ζ_hp = (σ_t − σ_w)/ω_n.
+5. **Logarithmic decrement,** per gauge, on the gauge with the other fitted
+   modes subtracted (``decay.log_decrement``).
 
-The window decay is σ_w = max(0, ln 100 / T − σ_ld): the windowed mode has
-fallen to 1 % by the end of the segment, so truncation leaks little.
+The fit of step 3 is the headline frequency and damping (exact for any
+damping, no window approximation); steps 4 and 5 are the textbook estimates,
+reported beside it.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from scipy.signal import zoom_fft
 from analysis.identify.common import IdentifyError
 from analysis.identify.decay import ModeFit, fit_mode, log_decrement
 
-END_FRACTION = 0.01   # the windowed decay at the end of the segment
+END_FRACTION = 0.01   # the windowed signal at the end of the segment
 MIN_SNR_DB = 15.0     # a spectral peak this far above the noise floor is a mode
 RANGE_DB = 50.0       # and no further below the strongest mode (harmonics, rounding of a noise-free run)
 
