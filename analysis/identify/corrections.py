@@ -10,7 +10,8 @@ hub free, the eigenvalues of (K_L, M_L) (1.9); hub locked, those of
 
 the floor (0.2 % for frequencies, 1 % for J_T) standing for what neither the
 estimate nor the model is good to. When χ² exceeds what noise explains, each
-candidate set of rig keys (one key, then pairs) is fitted by least squares in
+candidate set of rig keys (one key, then pairs with the two best single keys)
+is fitted by least squares in
 log space (``scipy.optimize.least_squares``) and the candidates are ranked by
 the Akaike criterion χ² + 2k. The best are proposed as dotted-key updates for
 ``plant.rig.with_values``, each saying what it explains, e.g.
@@ -183,14 +184,20 @@ def propose(rig: FlexArmRig, obs: list[Observation], max_keys: int = 2, top: int
         return out
     out["consistent"] = False
     cands = []
-    sets = [(k,) for k in KEYS] + ([c for c in combinations(KEYS, 2)] if max_keys >= 2 and n >= 2 else [])
-    for keys in sets:
-        if len(keys) > 1 and cands and min(c["chi2"] for c in cands) <= limit:
-            break  # one key already explains everything: pairs would only overfit
+    for keys in [(k,) for k in KEYS]:
         res = _fit_keys(rig, keys, obs, evaluate)
         if res is not None:
             res["aic"] = res["chi2"] + 2 * len(keys)
             cands.append(res)
+    if max_keys >= 2 and n >= 2 and cands and min(c["chi2"] for c in cands) > limit:
+        # no single key explains everything: pairs with the best single keys (the others only overfit)
+        lead = [c["keys"][0] for c in sorted(cands, key=lambda c: c["chi2"])[:2]]
+        for keys in combinations(KEYS, 2):
+            if keys[0] in lead or keys[1] in lead:
+                res = _fit_keys(rig, keys, obs, evaluate)
+                if res is not None:
+                    res["aic"] = res["chi2"] + 2 * len(keys)
+                    cands.append(res)
     cands.sort(key=lambda c: c["aic"])
     for c in cands[:top]:
         upd = {k: _round(v, s) for k, v, s in zip(c["keys"], c["values"], c["sd"])}

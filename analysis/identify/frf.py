@@ -122,7 +122,8 @@ def usable(sp: Spectra, col: int, f_hi: float | None = None) -> np.ndarray:
     """Mask of frequencies fit for fitting: excited, coherent, inside (2 resolution, 0.9 Nyquist)."""
     f = sp.f
     top = 0.9 * 0.5 / sp.h if f_hi is None else f_hi
-    return ((f >= 2 * sp.resolution_hz) & (f <= top) & (sp.Suu > 1e-6 * np.max(sp.Suu))
+    # excited: within 30 dB of the strongest input line (beyond a chirp's end the ratio is noise)
+    return ((f >= 2 * sp.resolution_hz) & (f <= top) & (sp.Suu > 1e-3 * np.max(sp.Suu))
             & (sp.coherence[:, col] >= MIN_COHERENCE))
 
 
@@ -185,34 +186,66 @@ def _motor_starts(f: np.ndarray, H: np.ndarray) -> list[np.ndarray]:
     return starts
 
 
-def fit_theta_dot(sp: Spectra, col: int, structure: str = "auto", m: ArmModel | None = None
-                  ) -> tuple[TfFit | None, list[TfFit], np.ndarray]:
-    """Fit torque → θ̇ (column ``col`` of the spectra); returns (chosen, all fitted, frequency indices used).
+def fit_theta_dot(sp: Spectra, col: int, structure: str = "auto", m: ArmModel | None = None,
+                  col_theta: int | None = None) -> tuple[TfFit | None, list[TfFit], dict]:
+    """Fit torque → θ̇ (column ``col`` of the spectra); returns (chosen, all fitted, what was fitted).
 
     ``structure``: ``motor``, ``arm`` or ``auto`` (both, the lower Akaike
     criterion wins); ``m`` the rig's arm model, for the arm structure's start.
+    With ``col_theta`` (the column of the encoder's rate (θ_k − θ_{k−1})/h),
+    each line is taken from whichever of it and the tachometer is more
+    coherent there: at low frequency the differenced encoder's noise is far
+    below the tachometer's. (The encoder *angle* itself would not do: a free
+    hub's angle wanders, and its low-frequency power leaks through the
+    window into every line.) The third value holds ``index`` (lines used),
+    ``H`` (the measured responses fitted), ``integrate`` (True where that is
+    the encoder's) and ``coherence``.
     """
+    g_rate = sp.coherence[:, col]
     mask = usable(sp, col)
+    use_theta = np.zeros(len(sp.f), bool)
+    if col_theta is not None:
+        m_theta = usable(sp, col_theta)
+        use_theta = m_theta & (~mask | (sp.coherence[:, col_theta] > g_rate))
+        mask = mask | m_theta
     if mask.sum() < 12:
         raise IdentifyError("theta_dot", f"{int(mask.sum())} coherent frequencies",
                             f"a transfer-function fit needs at least 12 frequencies with coherence >= {MIN_COHERENCE}")
     idx = np.flatnonzero(mask)
     idx = idx[_thin(sp.f[idx], FIT_POINTS)]
-    f, H = sp.f[idx], sp.H[idx, col]
-    gam = np.clip(sp.coherence[idx, col], 0.0, 0.999)
+    f = sp.f[idx]
+    integ = use_theta[idx]
+    H = np.where(integ, sp.H[idx, col_theta if col_theta is not None else col], sp.H[idx, col])
+    gam = np.clip(np.where(integ, sp.coherence[idx, col_theta if col_theta is not None else col], g_rate[idx]),
+                  0.0, 0.999)
     weight = 2.0 * sp.n_avg * gam / (1.0 - gam)
+    H_rate = H  # both are rates (for the starting values)
     low = slice(0, 3)  # the lowest coherent lines: below the first zero of an arm
     fits: list[TfFit] = []
     if structure in ("auto", "motor"):
-        s_sign = 1.0 if np.median(np.real(H[low])) >= 0 else -1.0  # a finite DC gain: phase 0° or 180°
-        fits.append(fit_structure(Structure("motor"), _motor_starts(f, H), s_sign, sp.h, f, H, weight))
+        s_sign = 1.0 if np.median(np.real(H_rate[low])) >= 0 else -1.0  # a finite DC gain: phase 0° or 180°
+        fits.append(fit_structure(Structure("motor"), _motor_starts(f, H_rate), s_sign, sp.h, f, H, weight,
+                                  integ=integ))
     if structure in ("auto", "arm"):
-        s, starts = _arm_starts(f, H, gam, m)
+        s, starts = _arm_starts(f, H_rate, gam, m)
         prior = {0: (-math.log(m.J_T), 0.5)} if m is not None else None  # J within ~×1.6 of the rig file's
         # positive torque accelerates θ positively (spec §1): the rigid body's gain is positive
-        fits.append(fit_structure(s, starts, 1.0, sp.h, f, H, weight, prior))
+        fit = fit_structure(s, starts, 1.0, sp.h, f, H, weight, prior, integ)
+        # a mode whose zero sits on its pole explains nothing (a peak of noise): drop it and refit
+        keep = [k for k, q in enumerate(s.arm_modes(fit.params)) if abs(q[2] / q[0] - 1.0) > 0.01]
+        if len(keep) < s.modes:
+            p = fit.params
+            wp, out = 0.0, list(p[:3])
+            # the interlaced steps are relative to the previous pole: rebuild them for the kept modes
+            for q in (s.arm_modes(p)[k] for k in keep):
+                step = q[2] - wp
+                frac = min(max((q[0] - wp) / step, 1e-4), 1 - 1e-4)
+                out += [math.log(frac / (1 - frac)), math.log(q[1]), math.log(step), math.log(q[3])]
+                wp = q[2]
+            fit = fit_structure(Structure("arm", len(keep)), [np.array(out)], 1.0, sp.h, f, H, weight, prior, integ)
+        fits.append(fit)
     best = min(fits, key=lambda t: t.aic) if fits else None
-    return best, fits, idx
+    return best, fits, {"index": idx, "H": H, "integrate": integ, "coherence": gam}
 
 
 def motor_interpretation(fit: TfFit, nominal: MotorParams | None) -> dict:

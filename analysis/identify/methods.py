@@ -137,11 +137,13 @@ def _frf_json(sp: Spectra, names: list[str], model: np.ndarray, fit_resp: np.nda
     out = {"f_hz": sp.f[keep], "resolution_hz": sp.resolution_hz, "averages": sp.n_avg, "segment_samples": sp.n_seg,
            "channels": {}}
     for j, c in enumerate(names):
-        col = 1 if c == "theta_dot" else 2 + int(c[3:]) - 1
+        if c == "theta_rate":  # the model's θ through the same difference (θ_k − θ_{k−1})/h
+            mod = model[keep, 0] * (1 - np.exp(-2j * math.pi * sp.f[keep] * sp.h)) / sp.h
+        else:
+            mod = model[keep, 1 if c == "theta_dot" else 2 + int(c[3:]) - 1]
         ch = {"magnitude_db": db(H[keep, j]), "phase_deg": np.degrees(np.angle(H[keep, j])),
-              "coherence": g[keep, j], "model_magnitude_db": db(model[keep, col]),
-              "model_phase_deg": np.degrees(np.angle(model[keep, col])),
-              "unit": "rad/s per N m" if c == "theta_dot" else "strain per N m"}
+              "coherence": g[keep, j], "model_magnitude_db": db(mod), "model_phase_deg": np.degrees(np.angle(mod)),
+              "unit": "rad/s per N m" if c in ("theta_dot", "theta_rate") else "strain per N m"}
         if c == "theta_dot" and fit_resp is not None:
             ch["fit_magnitude_db"] = db(fit_resp[keep])
             ch["fit_phase_deg"] = np.degrees(np.angle(fit_resp[keep]))
@@ -166,8 +168,13 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
     h = rec.period
     start, stop = excited_part(rec["torque"], 512)
     names = ["theta_dot"] + rec.strain_columns()
+    start = max(start, 1)
     u = rec["torque"][start:stop]
     Y = rec.matrix(names)[start:stop]
+    if "theta" in rec:
+        # the encoder's rate (θ_k − θ_{k−1})/h: stationary, and far quieter than the tachometer at low frequency
+        Y = np.column_stack([Y, np.diff(rec["theta"][start - 1:stop]) / h])
+        names = names + ["theta_rate"]
     n = stop - start
     short = welch(u, Y, h, _n_seg(n, 20))    # many averages: the broad poles of a motor
     long_ = welch(u, Y, h, _n_seg(n, 4))     # fine lines: the sharp modes of an arm
@@ -183,13 +190,17 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
                 + ("a finite DC gain (back-EMF damping): the motor structure" if structure == "motor"
                    else "an integrating free inertia: the arm structure"))
     sp = short if structure == "motor" else long_
-    best, _, used = fit_theta_dot(sp, 0, structure, m)
+    best, _, fitted = fit_theta_dot(sp, 0, structure, m, names.index("theta_rate") if "theta_rate" in names else None)
+    used = fitted["index"]
     model = model_response(m, h, sp.f)
     resp = np.full(len(sp.f), np.nan + 0j)
     pos = sp.f > 0
     resp[pos] = best.structure.response(best.params, best.sign, h, sp.f[pos])
-    Hu = sp.H[used, 0]
-    e = np.log(resp[used] / Hu)
+    Hu = fitted["H"]
+    fu = sp.f[used]
+    Gu = np.where(fitted["integrate"], best.structure.response(best.params, best.sign, h, fu, integrate=True)
+                  * (1 - np.exp(-2j * math.pi * fu * h)) / h, resp[used])
+    e = np.log(Gu / Hu)
     poles, zeros = best.structure.poles_zeros(best.params)
     par_names = (["gain", "p1", "p2", "p3", "resonance", "resonance_zeta", "delay"] if best.structure.name == "motor"
                  else ["inv_J", "viscous_pole", "delay"] + [f"{q}{k + 1}" for k in range(best.structure.modes)
@@ -200,10 +211,11 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
            "zeros": [{"re": q["s"].real, "im": q["s"].imag, "f_hz": q["f_hz"], "zeta": q["zeta"], "label": q["label"]}
                      for q in zeros],
            "gain": best.structure.pzk(best.params)[2] * best.sign, "delay_s": best.structure.pzk(best.params)[3],
-           "fit_percent": 100.0 * (1.0 - np.linalg.norm(resp[used] - Hu) / max(np.linalg.norm(Hu), 1e-300)),
+           "fit_percent": 100.0 * (1.0 - np.linalg.norm((Gu - Hu) / np.abs(Hu)) / math.sqrt(len(Hu))),
            "rms_db": float(np.sqrt(np.mean((20 / math.log(10) * e.real) ** 2))),
            "rms_deg": float(np.degrees(np.sqrt(np.mean(e.imag**2)))),
            "aic": best.aic, "frequencies_used": int(len(used)),
+           "frequencies_from_encoder": int(np.count_nonzero(fitted["integrate"])),
            "at_bounds": [par_names[i] for i in best.at_bounds]}
     obs = []
     if best.structure.name == "motor":

@@ -150,8 +150,12 @@ class Structure:
         secs = [rigid(e[1])] + [mode_pair(*q) for q in self.arm_modes(p)]
         return secs, e[0], p[2]
 
-    def pzk(self, p: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
-        """(poles, zeros, gain, delay) of G(s) = gain Π(s − z)/Π(s − p) · e^{−sτ}."""
+    def pzk(self, p: np.ndarray, tach: bool = True) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """(poles, zeros, gain, delay) of G(s) = gain Π(s − z)/Π(s − p) · e^{−sτ}.
+
+        ``tach=False``: as the armature's encoder sees it — the motor structure
+        without the armature–tachometer resonance (only the tachometer rings).
+        """
         e = np.exp(p)
 
         def roots(w: float, z: float) -> list[complex]:
@@ -159,6 +163,8 @@ class Structure:
             return [w * (-z + d), w * (-z - d)]
 
         if self.name == "motor":
+            if not tach:
+                return np.array([-e[1], -e[2], -e[3]], complex), np.zeros(0, complex), float(e[0] * e[1] * e[2] * e[3]), p[6]
             poles = [-e[1], -e[2], -e[3], *roots(e[4], e[5])]
             return np.array(poles, complex), np.zeros(0, complex), float(e[0] * e[1] * e[2] * e[3] * e[4] ** 2), p[6]
         poles, zeros, gain = [-e[1]], [], e[0]
@@ -168,19 +174,21 @@ class Structure:
             gain *= q[2] ** 2 / q[0] ** 2
         return np.array(poles, complex), np.array(zeros, complex), float(gain), p[2]
 
-    def response(self, p: np.ndarray, sign: float, h: float, f: np.ndarray) -> np.ndarray:
-        """The sampled (ZOH) response at f, (n_f,) complex."""
-        poles, zeros, gain, tau = self.pzk(p)
+    def response(self, p: np.ndarray, sign: float, h: float, f: np.ndarray, integrate: bool = False) -> np.ndarray:
+        """The sampled (ZOH) response at f, (n_f,) complex.
+
+        ``integrate``: of the encoder's angle, G(s)/s (without the tachometer's
+        resonance in the motor structure), instead of the tachometer's rate.
+        """
+        poles, zeros, gain, tau = self.pzk(p, tach=not integrate)
+        if integrate:
+            poles = np.append(poles, 0.0)
         # coincident poles (a critically damped pair, two equal rates) make the residues blow up: part them
         d = np.abs(poles[:, None] - poles[None, :])
         if np.count_nonzero(d < 1e-7 * np.maximum(1.0, np.abs(poles))[:, None]) > len(poles):
             for i in range(1, len(poles)):
                 while np.any(np.abs(poles[:i] - poles[i]) < 1e-7 * max(1.0, abs(poles[i]))):
                     poles[i] *= 1.0 + 1e-6
-        if np.any(np.abs(poles) < 1e-300):
-            secs, g, tau = self.sections(p)
-            A, B, C, _ = _series(secs)
-            return sign * g * zoh_response(A, B, C, h, f) * np.exp(-1j * TWO_PI * f * tau)
         return sign * zoh_pz(poles, zeros, gain, h, f) * np.exp(-1j * TWO_PI * f * tau)
 
     def bounds(self, h: float) -> tuple[np.ndarray, np.ndarray]:
@@ -236,29 +244,38 @@ class TfFit:
 
 
 def _residual(s: Structure, sign: float, h: float, f: np.ndarray, H: np.ndarray, sw: np.ndarray,
-              prior: dict[int, tuple[float, float]]):
+              prior: dict[int, tuple[float, float]], integ: np.ndarray | None):
     keys = np.array(sorted(prior), int)
     mean = np.array([prior[k][0] for k in keys])
     sd = np.array([prior[k][1] for k in keys])
+    integ = np.zeros(len(f), bool) if integ is None else np.asarray(integ, bool)
 
     def r(p: np.ndarray) -> np.ndarray:
-        G = s.response(p, sign, h, f)
+        G = np.empty(len(f), complex)
+        G[~integ] = s.response(p, sign, h, f[~integ])
+        if integ.any():
+            fi = f[integ]
+            G[integ] = s.response(p, sign, h, fi, integrate=True) * (1 - np.exp(-1j * TWO_PI * fi * h)) / h
         e = np.log(np.where(G == 0, 1e-300, G) / H)  # ln|G/H| + j∠(G/H): the ratio's phase, never wrapped
         return np.concatenate([sw * e.real, sw * e.imag, (p[keys] - mean) / sd])
     return r
 
 
 def fit_structure(s: Structure, starts: list[np.ndarray], sign: float, h: float, f: np.ndarray,
-                  H: np.ndarray, weight: np.ndarray, prior: dict[int, tuple[float, float]] | None = None) -> TfFit:
+                  H: np.ndarray, weight: np.ndarray, prior: dict[int, tuple[float, float]] | None = None,
+                  integ: np.ndarray | None = None) -> TfFit:
     """Best of the local fits from ``starts`` (parameter vectors in the layout of ``s``).
 
     ``prior`` maps a parameter index to (mean, sd): a weak Gaussian prior
     (e.g. ln(1/J) from the rig file) that only matters where the data say
     nothing — a rigid-body inertia with no coherent line below the first zero.
+    ``integ`` (n_f,) marks lines where H is the response of the encoder's
+    rate (θ_k − θ_{k−1})/h rather than the tachometer's: compared with
+    G_θ(z)(1 − z⁻¹)/h there, G_θ the ZOH response of G(s)/s.
     """
     lo, hi = s.bounds(h)
     sw = np.sqrt(weight)
-    fun = _residual(s, sign, h, f, H, sw, prior or {})
+    fun = _residual(s, sign, h, f, H, sw, prior or {}, integ)
     best = None
     for p0 in starts:
         p0 = np.clip(np.asarray(p0, float), lo + 1e-9 * (hi - lo), hi - 1e-9 * (hi - lo))

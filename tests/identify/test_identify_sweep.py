@@ -93,7 +93,11 @@ def test_arm_prbs_finds_the_hub_free_and_hub_locked_frequencies():
     assert [m["model_mode_free"] for m in modes] == [1, 2]
     for m, ft in zip(modes, f_free):
         assert m["f_free_hz"] == pytest.approx(ft, rel=0.01)
-    assert modes[1]["f_locked_hz"] == pytest.approx(15.205, rel=0.03)  # the antiresonance = hub locked
+    # the antiresonances are the hub-locked frequencies (2.079, 15.205 Hz)
+    assert [m["f_locked_hz"] for m in modes] == pytest.approx([2.0794, 15.205], rel=0.03)
+    # the rigid inertia from the lines below the first antiresonance, read off the encoder
+    assert fit["arm"]["J_T"] == pytest.approx(0.181935, rel=0.05)
+    assert fit["frequencies_from_encoder"] > 0
     ch = res["sweep"]["frf"]["channels"]
-    assert set(ch) == {"theta_dot", "eps1", "eps2", "eps3"}
+    assert set(ch) == {"theta_dot", "theta_rate", "eps1", "eps2", "eps3"}
     assert all(len(ch[c]["coherence"]) == len(res["sweep"]["frf"]["f_hz"]) for c in ch)
