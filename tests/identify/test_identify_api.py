@@ -86,3 +86,23 @@ def test_cli_writes_the_corrected_rig(tmp_path, capsys):
     assert main(["identify", "--rig", "flexarm-default", "--data", str(data), "--write-rig", str(out)]) == 0
     assert "proposed: tip.mass" in capsys.readouterr().out
     assert load_rig(out).tip.mass == pytest.approx(0.13, rel=0.03)
+
+
+def test_sweep_and_ramp_results_are_strict_json(ramp_record):
+    from plant.excitation import excitation
+    from plant.simulate import simulate
+
+    rec = simulate(RIG, excitation(RIG, "prbs", 20.0, amplitude=0.25, seed=4, hold=0.002), 20.0,
+                   ["modal_damping:ratio=0.01"], seed=12)
+    for r in (rec, ramp_record):
+        res = identify(RIG, r)
+        back = json.loads(json.dumps(res, allow_nan=False))
+        sec = back[back["method"]]
+        if back["method"] == "sweep":
+            fr = sec["frf"]
+            n = len(fr["f_hz"])
+            assert all(len(v) == n for ch in fr["channels"].values() for k, v in ch.items() if k != "unit")
+            assert all({"re", "im", "f_hz", "zeta", "label"} <= set(p) for p in sec["fit"]["poles"])
+        else:
+            fp = sec["friction_plot"]
+            assert len(fp["velocity"]) == len(fp["torque"]) and len(fp["model_velocity"]) == len(fp["model_torque"])

@@ -102,11 +102,13 @@ def test_pure_noise_record_is_a_clear_error():
         identify(RIG, rec)
 
 
-def test_hub_can_be_stated_and_mismatched_boundary_is_visible(locked_record):
-    # told the hub was free, the braked arm's 2.08 Hz has no hub-free model mode near it
+def test_a_wrong_hub_statement_matches_no_model_mode(locked_record):
+    # told the hub was free, the braked arm's 2.08 and 15.2 Hz lie far from the hub-free 9.43 and 25.7 Hz:
+    # nothing is matched, so nothing is "corrected" towards the wrong set of modes
     res = identify(RIG, locked_record, hub="free")
-    assert res["free"]["hub"] == "free"
-    assert any(m["model_mode"] is None for m in res["free"]["modes"]) or not res["corrections"]["consistent"]
+    assert res["free"]["hub"] == "free" and res["free"]["hub_reason"] == "as requested"
+    assert [m["model_mode"] for m in res["free"]["modes"]] == [None, None]
+    assert res["comparison"] == [] and res["corrections"]["proposals"] == []
 
 
 def test_braked_rig_model_check():
