@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from types import SimpleNamespace
 
+import numpy as np
+
 import pytest
 from fastapi import FastAPI, Request
 from fastapi.responses import JSONResponse
@@ -127,3 +129,18 @@ def test_version_store_is_content_addressed(tmp_path):
     assert [m["digest"] for m in vs.list(RIG.name)][0] == meta["digest"]
     with pytest.raises(InputError, match="rig name"):
         vs.list("../etc")
+
+
+def test_a_live_session_is_analysed_on_its_scheduled_times():
+    from server.routes.identify import session_record
+
+    n = 1000
+    t_sched = np.arange(n) * 1e-3
+    late = np.abs(np.random.default_rng(0).normal(0, 5e-5, n))
+    cols = ["t", "cycle", "period", "lateness", "torque", "theta", "eps1", "setpoint"]
+    data = np.column_stack([t_sched + late, np.arange(n), np.full(n, 1e-3), late, np.zeros(n), np.zeros(n),
+                            np.sin(t_sched), np.full(n, np.nan)])
+    store = SimpleNamespace(read_samples=lambda sid, t0, t1: (cols, data))
+    rec = session_record(store, {"id": "s1"})
+    assert np.allclose(rec.t, t_sched, atol=1e-12)
+    assert list(rec.columns) == ["torque", "theta", "eps1"]  # loop timing and all-NaN channels left out
