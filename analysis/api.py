@@ -228,11 +228,32 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx)
 
 
+def analyze_context(rig: Rig, record: Record) -> AnalysisResult:
+    """The nominal model on a record, without the search: enough for the effect switches."""
+    t0 = time.perf_counter()
+    data = prepare(rig, record)
+    if isinstance(rig, FlexArmRig):
+        family, structure = _choose_structure(rig, data, lambda f, m: None)
+        windows = window_torque
+    else:
+        family, structure, windows = ScaraFamily(rig, data), [], torque_residual
+    base = family.evaluate([])
+    floor = (data.sigma / data.scale) ** 2
+    disc = discover.Discovery(base, [], {}, [], [("nominal", base)], base, floor, 1)
+    ctx = discover.make_context(family, base, windows)
+    return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx)
+
+
 def simulate_choice(result: AnalysisResult, effects: list[Effect]) -> dict:
     """Re-run the model with a chosen set of effects (the dashboard's switches): curves and fit."""
     ev = result.family.evaluate(list(effects))
-    return {"cost": ev.cost, "channels": result._channels(ev), "fit_percent": result._fit_percent(ev),
-            "series": result.series(ev)}
+    base = result.discovery.baseline
+    return {"effects": [{"effect": e.id, "params": _jsonable(dict(e.params))} for e in effects],
+            "cost": round(ev.cost, 6), "baseline_cost": round(base.cost, 6),
+            "error_reduction": round(error_reduction(base.cost, ev.cost), 4),
+            "channels": result._channels(ev), "fit_percent": round(result._fit_percent(ev), 3),
+            "baseline_fit_percent": round(result._fit_percent(base), 3),
+            "failures": result.failures(ev), "series": result.series(ev)}
 
 
-__all__ = ["AnalysisInputError", "AnalysisResult", "analyze", "simulate_choice", "SIGNATURES"]
+__all__ = ["AnalysisInputError", "AnalysisResult", "analyze", "analyze_context", "simulate_choice", "SIGNATURES"]

@@ -84,6 +84,43 @@ class Evaluation:
     truth: ArmTruth
 
 
+def least_squares_state(plant: ak.ArmPlant, linear: ak.ArmPlant, U: np.ndarray, Y: np.ndarray,
+                        scale: np.ndarray) -> np.ndarray:
+    """The augmented state at the first sample that best explains the first rows (MATLAB ``findstates``).
+
+    A slow filter (one that must not hide model errors) cannot be left to
+    recover from a poor start — a record may begin in motion, and one tach
+    sample is noisy. With the linear part (A, B, C) of ``linear`` (the plant,
+    or its engaged-mesh twin for a dead band), y(k) − offsets = C Aᵏ x₀ +
+    (forced response), stacked over the rows and weighted by 1/``scale``,
+    gives x₀; a little ridge towards the state read off the first sample keeps
+    badly observable directions (a stiff rotor mode, a lag state) where they belong.
+    """
+    A, B, C, _ = arm_linear_system(linear)
+    iu = int(plant.params.ip[ak.I_U])
+    offsets = plant.params.offsets
+    K = len(U)
+    w = 1.0 / scale
+    rows = np.empty((K, C.shape[0], A.shape[0]))
+    forced = np.empty((K, C.shape[0]))
+    Ak = np.eye(A.shape[0])
+    xf = np.zeros(A.shape[0])
+    for k in range(K):
+        rows[k] = C @ Ak
+        forced[k] = C @ xf
+        Ak = A @ Ak
+        xf = A @ xf + B * U[k]
+    O = (rows * w[None, :, None]).reshape(-1, A.shape[0])
+    rhs = ((Y - _pad(offsets, C.shape[0]) - forced) * w).ravel()
+    y = Y[0]
+    q = (strain_inverse(plant.model.C_eps).pinv @ (y[2:] - offsets)
+         if plant.model.C_eps.shape[0] >= plant.model.n_modes else np.zeros(plant.model.n_modes))
+    direct = np.delete(plant.initial_state(theta=y[0], theta_dot=y[1], q=q), iu)
+    lam = 1e-3 * np.linalg.norm(O, 2)
+    x, *_ = np.linalg.lstsq(np.vstack([O, lam * np.eye(A.shape[0])]), np.concatenate([rhs, lam * direct]), rcond=None)
+    return np.insert(x, iu, U[0])
+
+
 def _pad(offsets: np.ndarray, ny: int) -> np.ndarray:
     """Output offsets as a row over all outputs (θ and θ̇ have none)."""
     out = np.zeros(ny)
@@ -142,40 +179,9 @@ class ArmFamily:
         return out[:, 0].copy()
 
     def initial_state(self, plant: ak.ArmPlant, U: np.ndarray) -> np.ndarray:
-        """x̂(0) by least squares over the first samples (as MATLAB's ``findstates``).
-
-        The filter is deliberately slow (it must not hide model errors), so it
-        cannot be left to recover from a poor start — a record may begin in
-        motion, and one tach sample is noisy. With the linear part (A, B, C) of
-        the plant, y(k) − offsets = C Aᵏ x₀ + (forced response), stacked over
-        ``INIT_S`` seconds and weighted by the channel scales, gives x₀.
-        """
-        A, B, C, _ = arm_linear_system(self._linear(plant))
-        iu = int(plant.params.ip[ak.I_U])
-        offsets = plant.params.offsets
+        """x̂(0) by least squares over the first ``INIT_S`` s (:func:`least_squares_state`)."""
         K = max(20, min(int(INIT_S / self.data.h), self.data.n // 4))
-        w = 1.0 / self.data.scale
-        rows = np.empty((K, C.shape[0], A.shape[0]))
-        forced = np.empty((K, C.shape[0]))
-        Ak = np.eye(A.shape[0])
-        xf = np.zeros(A.shape[0])
-        for k in range(K):
-            rows[k] = C @ Ak
-            forced[k] = C @ xf
-            Ak = A @ Ak
-            xf = A @ xf + B * U[k]
-        O = (rows * w[None, :, None]).reshape(-1, A.shape[0])
-        rhs = ((self.Y[:K] - _pad(offsets, C.shape[0]) - forced) * w).ravel()
-        # a little ridge towards the state read off the first sample keeps badly
-        # observable directions (a stiff rotor mode, a lag state) where they belong
-        y = self.Y[0]
-        q = (strain_inverse(plant.model.C_eps).pinv @ (y[2:] - offsets)
-             if plant.model.C_eps.shape[0] >= plant.model.n_modes else np.zeros(plant.model.n_modes))
-        direct = np.delete(plant.initial_state(theta=y[0], theta_dot=y[1], q=q), iu)
-        lam = 1e-3 * np.linalg.norm(O, 2)
-        x, *_ = np.linalg.lstsq(np.vstack([O, lam * np.eye(A.shape[0])]),
-                                np.concatenate([rhs, lam * direct]), rcond=None)
-        return np.insert(x, iu, U[0])
+        return least_squares_state(plant, self._linear(plant), U[:K], self.Y[:K], self.data.scale)
 
     def _linear(self, plant: ak.ArmPlant) -> ak.ArmPlant:
         """The plant whose linear part the filter and the initial state use.

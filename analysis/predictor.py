@@ -155,3 +155,34 @@ def scara_predict(params, Y, U, h, nsub, horizon, burn, pred):
         pred[s, :] = x
         scara_step(params, x, U[s], h, nsub, xn)
         x[:] = xn
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def arm_filter_block(P, K, x, wk, yh, U, Y, innov):
+    """Advance a running filter over a block of rows (the live model monitor).
+
+    For each row: innov = y − ŷ(k|k−1), correct x, then advance with the row's
+    command. ``x`` (the filter state) and the scratch ``wk``, ``yh`` persist
+    between calls.
+    """
+    n, ny = Y.shape
+    nx = x.shape[0]
+    for s in range(n):
+        ak.outputs(x, P, yh)
+        for c in range(ny):
+            innov[s, c] = Y[s, c] - yh[c]
+        for i in range(nx):
+            acc = 0.0
+            for c in range(ny):
+                acc += K[i, c] * innov[s, c]
+            x[i] += acc
+        ak.advance(x, U[s], P, wk)
+
+
+def innovation_covariance(A: np.ndarray, C: np.ndarray, G: np.ndarray, sigma_y: np.ndarray,
+                          sigma_tau: float) -> np.ndarray:
+    """S = C P Cᵀ + R of the steady-state filter of :func:`kalman_gain` (the innovations' covariance)."""
+    Q = sigma_tau**2 * np.outer(G, G) + 1e-18 * np.eye(A.shape[0])
+    R = np.diag(np.maximum(sigma_y, 1e-12) ** 2)
+    Pm = solve_discrete_are(A.T, C.T, Q, R)
+    return C @ Pm @ C.T + R

@@ -128,13 +128,19 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
             exp.hub = TelemetryHub(exp, settings.stream.queue_messages)
             return exp.hub
 
-        factories = [hub] + ([recordings] if recordings is not None else [])
+        from server.analysis_jobs import AnalysisJobs
+        from server.monitor import monitor_factory
+
+        factories = [hub] + ([recordings] if recordings is not None else []) + [monitor_factory]
+        app.state.analysis_jobs = AnalysisJobs(lambda: app.state.store) if store is not None else None
         manager = ExperimentManager(settings, load_rigs(settings), ctl, factories, warm=warm_loop)
         app.state.manager = manager
         try:
             yield
         finally:
             await manager.close()
+            if app.state.analysis_jobs is not None:
+                app.state.analysis_jobs.close()
             if recordings is not None:
                 recordings.join()
             if store is not None:
@@ -167,11 +173,19 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
     async def _device(request: Request, exc: DeviceError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=503)
 
-    from server.routes import drivers, estop, experiments, rigs, status, telemetry
+    from server.analysis_jobs import JobNotFound
+    from server.routes import analysis, drivers, estop, experiments, rigs, status, telemetry
 
-    for r in (status.router, rigs.router, drivers.router, experiments.router, estop.router, telemetry.router):
+    @app.exception_handler(JobNotFound)
+    async def _no_job(request: Request, exc: JobNotFound) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
+
+    for r in (status.router, rigs.router, drivers.router, experiments.router, estop.router, telemetry.router,
+              analysis.router):
         app.include_router(r)
     app.state.store = None
+    app.state.analysis_jobs = None
+    app.state.programmes = {}
     if sessions_available() and importlib.util.find_spec("sessions.api") is not None:
         from sessions.api import make_router
 

@@ -1,0 +1,174 @@
+"""Analysis jobs: the analysis engine (``analysis.api``) run on stored sessions.
+
+A job analyses one session — live-recorded or imported — in a worker thread
+of the web process (the control loop runs in its own process, so nothing here
+can slow it; the compiled kernels release the GIL while they run). Progress
+is kept per job for ``GET /api/analysis/{job}``; the result (the spec §3
+JSON) is stored with the session (``SessionStore.attach_analysis``). The last
+few results stay in memory so the dashboard's effect switches
+(``simulate``) answer in a few tens of milliseconds.
+
+Live sessions store ticks at the loop's own time; the analysis needs the
+spec's uniformly sampled record, so the scheduled time t − lateness is used,
+and a session with a recording gap is analysed on its longest gap-free span.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+import uuid
+from collections import OrderedDict
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from plant.errors import InputError
+from plant.measurement import Record
+from plant.rig import loads_rig
+
+log = logging.getLogger(__name__)
+
+TICK_ONLY = ("t", "cycle", "period", "lateness", "t_loop")
+KEEP_RESULTS = 4
+
+
+class JobNotFound(KeyError):
+    def __str__(self) -> str:
+        return f"no analysis job {self.args[0]!r}"
+
+
+def session_record(store: Any, session_id: str) -> tuple[Any, Record, dict]:
+    """(rig as run, spec-format record, notes) of a stored session."""
+    info = store.get_session(session_id)
+    rig = loads_rig(info["rig_toml"], source=f"session {session_id[:8]}")
+    names, data = store.read_samples(session_id)
+    if data.shape[0] == 0:
+        raise InputError(f"session {session_id[:8]} holds no samples")
+    col = {n: i for i, n in enumerate(names)}
+    t = data[:, col["t"]].copy()
+    if "lateness" in col:
+        t = t - data[:, col["lateness"]]
+    notes: dict[str, Any] = {"samples": int(len(t))}
+    dt = np.diff(t)
+    h = 1.0 / rig.sampling.rate
+    breaks = np.flatnonzero(np.abs(dt - h) > 0.01 * h)
+    if breaks.size:
+        edges = np.concatenate([[0], breaks + 1, [len(t)]])
+        k = int(np.argmax(np.diff(edges)))
+        a, b = int(edges[k]), int(edges[k + 1])
+        notes["span"] = {"from_s": float(t[a]), "to_s": float(t[b - 1]),
+                         "reason": f"{breaks.size} gap(s) or timing break(s) in the recording; "
+                                   "the longest uniform span is analysed"}
+        t, data = t[a:b], data[a:b]
+        # snap to the ideal grid (the scheduled times are multiples of h up to rounding)
+    t = t[0] + np.arange(len(t)) * h
+    cols = {n: np.ascontiguousarray(data[:, i]) for n, i in col.items() if n not in TICK_ONLY}
+    cols = {n: v for n, v in cols.items() if np.all(np.isfinite(v))}
+    return rig, Record(t, cols, {"session": session_id}), notes
+
+
+@dataclass
+class Job:
+    id: str
+    session_id: str
+    state: str = "queued"          # queued | running | done | failed
+    progress: float = 0.0
+    message: str = "waiting for a worker"
+    created: float = field(default_factory=time.time)
+    finished: float | None = None
+    result: dict | None = None
+    error: str | None = None
+    notes: dict = field(default_factory=dict)
+    analysis_id: int | None = None
+
+    def view(self, with_result: bool = True) -> dict:
+        out = {"id": self.id, "session": self.session_id, "state": self.state, "progress": round(self.progress, 3),
+               "message": self.message, "notes": self.notes, "analysis_id": self.analysis_id}
+        if self.error:
+            out["error"] = self.error
+        if with_result and self.result is not None:
+            out["result"] = self.result
+        return out
+
+
+class AnalysisJobs:
+    """Queue of analysis jobs and the recent results (one worker: analyses are CPU-bound)."""
+
+    def __init__(self, store_getter, workers: int = 1):
+        self._store = store_getter
+        self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="analysis")
+        self._jobs: dict[str, Job] = {}
+        self._results: OrderedDict[str, Any] = OrderedDict()   # session id → AnalysisResult
+        self._lock = threading.Lock()
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+    def start(self, session_id: str) -> Job:
+        store = self._store()
+        if store is None:
+            raise InputError("sessions are not available on this server")
+        store.get_session(session_id)  # 404 before anything is queued
+        job = Job(uuid.uuid4().hex, session_id)
+        with self._lock:
+            self._jobs[job.id] = job
+        self._pool.submit(self._run, job)
+        return job
+
+    def get(self, job_id: str) -> Job:
+        try:
+            return self._jobs[job_id]
+        except KeyError:
+            raise JobNotFound(job_id) from None
+
+    def _run(self, job: Job) -> None:
+        from analysis.api import analyze
+
+        job.state, job.message = "running", "reading the session"
+
+        def progress(frac: float, msg: str) -> None:
+            job.progress, job.message = 0.05 + 0.9 * float(frac), msg
+
+        try:
+            store = self._store()
+            rig, rec, notes = session_record(store, job.session_id)
+            job.notes = notes
+            res = analyze(rig, rec, progress=progress)
+            out = res.to_json()
+            out["session"] = job.session_id
+            out["notes"] = notes
+            job.analysis_id = store.attach_analysis(job.session_id, out)
+            with self._lock:
+                self._results[job.session_id] = res
+                self._results.move_to_end(job.session_id)
+                while len(self._results) > KEEP_RESULTS:
+                    self._results.popitem(last=False)
+            job.result, job.state, job.progress, job.message = out, "done", 1.0, "done"
+        except InputError as exc:
+            job.state, job.error, job.message = "failed", str(exc), "the session cannot be analysed"
+        except Exception as exc:  # a bug must surface in the job, not kill the worker
+            log.exception("analysis job %s failed", job.id)
+            job.state, job.error, job.message = "failed", f"internal error: {exc}", "internal error"
+        finally:
+            job.finished = time.time()
+
+    def result_for(self, session_id: str) -> Any:
+        """The in-memory analysis of a session (for the effect switches), computing the cheap part if needed."""
+        with self._lock:
+            res = self._results.get(session_id)
+        if res is not None:
+            return res
+        from analysis.api import analyze_context
+
+        store = self._store()
+        rig, rec, _ = session_record(store, session_id)
+        res = analyze_context(rig, rec)
+        with self._lock:
+            self._results[session_id] = res
+            while len(self._results) > KEEP_RESULTS:
+                self._results.popitem(last=False)
+        return res

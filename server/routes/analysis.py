@@ -1,0 +1,161 @@
+"""Analysis in the dashboard: jobs on sessions, the effect switches, the live monitor,
+guided programmes and the mode-shape check.
+
+Reading and analysing need any token (an analysis moves nothing); starting a
+guided programme moves the rig and needs the operator's.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Request, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from plant.errors import InputError
+from server.auth import Operator, Viewer
+from server.routes.deps import ExperimentDep, Manager
+
+router = APIRouter(tags=["analysis"])
+
+
+def _jobs(request: Request):
+    jobs = getattr(request.app.state, "analysis_jobs", None)
+    if jobs is None:
+        raise InputError("analysis is not available on this server (no session store)")
+    return jobs
+
+
+class EffectIn(BaseModel):
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    effect: str = Field(..., min_length=1, max_length=64, description="an effect id of spec §3")
+    params: dict[str, Any] = Field(default_factory=dict, description="the effect's parameters (spec §3 units)")
+
+
+class SimulateIn(BaseModel):
+    """The model with exactly these effects on top of the nominal one (the dashboard's switches)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"effects": [{"effect": "hub_coulomb_friction", "params": {"torque": 0.05}}]}]})
+
+    effects: list[EffectIn] = Field(default_factory=list, max_length=12)
+
+
+class ProgrammeIn(BaseModel):
+    """Start a guided experiment: the programme for ``effect`` (or the one named ``programme``)."""
+
+    model_config = ConfigDict(extra="forbid", json_schema_extra={
+        "examples": [{"rig": "flexarm-default", "effect": "hub_coulomb_friction"}]})
+
+    rig: str = Field(..., min_length=1, max_length=200)
+    effect: str | None = Field(None, max_length=64)
+    programme: str | None = Field(None, max_length=64)
+    driver: str = Field("sim", min_length=1, max_length=100)
+    driver_options: dict[str, Any] = Field(default_factory=dict)
+    controller: str | None = Field(None, max_length=100, description="override the programme's controller")
+    time_scale: float = Field(1.0, ge=0.1, le=1.0, description="run the programme this much faster in time")
+
+
+@router.post("/api/sessions/{session_id}/analysis", status_code=status.HTTP_202_ACCEPTED,
+             summary="analyse a session (live or imported): returns a job")
+def start_analysis(session_id: str, request: Request, _: Viewer) -> dict[str, Any]:
+    return _jobs(request).start(session_id).view()
+
+
+@router.get("/api/analysis/{job_id}", summary="progress of an analysis job, then its result (spec §3)")
+def get_job(job_id: str, request: Request, _: Viewer) -> dict[str, Any]:
+    return _jobs(request).get(job_id).view()
+
+
+@router.get("/api/analysis/{job_id}/series", summary="curves to plot: measured, nominal and final model, residuals")
+def job_series(job_id: str, request: Request, _: Viewer, points: int = 3000) -> dict[str, Any]:
+    jobs = _jobs(request)
+    job = jobs.get(job_id)
+    if job.state != "done":
+        raise InputError(f"analysis job {job_id[:8]} is {job.state}; the curves come when it is done")
+    res = jobs.result_for(job.session_id)
+    out = res.series(max_points=max(200, min(points, 20000)))
+    out["failures"] = {"baseline": res.failures(res.discovery.baseline), "final": res.failures(res.discovery.final)}
+    out["ladder"] = job.result.get("ladder", []) if job.result else []
+    return out
+
+
+@router.post("/api/sessions/{session_id}/simulate", summary="the model with these effects: curves and error")
+def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dict[str, Any]:
+    from analysis.api import simulate_choice
+    from plant.effects import Effect, apply_effects
+
+    res = _jobs(request).result_for(session_id)
+    effects = [Effect(e.effect, e.params) for e in body.effects]
+    apply_effects(res.rig, effects)  # 422 naming the effect and parameter before anything runs
+    return simulate_choice(res, effects)
+
+
+@router.get("/api/experiments/{experiment_id}/monitor", summary="the live model monitor of a run")
+def monitor(exp: ExperimentDep, _: Viewer) -> dict[str, Any]:
+    mon = getattr(exp, "monitor", None)
+    if mon is None:
+        return {"state": "off", "message": "no model monitor on this run"}
+    return mon.view()
+
+
+@router.get("/api/guided", summary="guided experiments for a rig: which run exposes which effect")
+def guided(rig: str, manager: Manager, _: Viewer) -> list[dict[str, Any]]:
+    from analysis.guided import programmes
+
+    r, _src = manager.rig(rig)
+    return [p.to_json() for p in programmes(r)]
+
+
+@router.post("/api/programmes", status_code=status.HTTP_201_CREATED,
+             summary="run a guided experiment, then analyse it")
+async def start_programme(body: ProgrammeIn, request: Request, manager: Manager, who: Operator) -> dict[str, Any]:
+    import asyncio
+
+    from analysis.guided import programme_for
+    from server.programmes import ProgrammeRun, run_programme
+
+    rig, _src = manager.rig(body.rig)
+    prog = programme_for(rig, body.effect, body.programme)
+    if body.time_scale != 1.0:
+        prog = prog.scaled(body.time_scale)
+    exp = await manager.start({"rig": body.rig, "driver": body.driver, "driver_options": body.driver_options,
+                               "controller": body.controller or prog.controller}, who.role)
+    run = ProgrammeRun(exp, prog)
+    request.app.state.programmes[exp.id] = run
+    jobs = getattr(request.app.state, "analysis_jobs", None)
+    run.task = asyncio.get_running_loop().create_task(run_programme(run, manager, jobs))
+    return run.view()
+
+
+@router.get("/api/programmes/{experiment_id}", summary="a guided experiment's progress and its analysis job")
+def get_programme(experiment_id: str, request: Request, _: Viewer) -> dict[str, Any]:
+    from server.experiments import NotFound
+
+    run = request.app.state.programmes.get(experiment_id)
+    if run is None:
+        raise NotFound(experiment_id)
+    out = run.view()
+    jobs = getattr(request.app.state, "analysis_jobs", None)
+    if run.job_id and jobs is not None:
+        job = jobs.get(run.job_id)
+        out["analysis"] = job.view(with_result=False)
+        if job.state in ("done", "failed"):
+            run.state = "done" if job.state == "done" else "failed"
+            out["state"] = run.state
+    return out
+
+
+@router.get("/api/modeshapes", summary="the thesis's measured mode shapes against the model's")
+def modeshapes(manager: Manager, _: Viewer, table: str | None = None, rig: str | None = None) -> Any:
+    from analysis.modeshapes import all_tables, compare, curve
+
+    r = manager.rig(rig)[0] if rig else None
+    if r is not None and r.kind != "flexible_arm":
+        raise InputError(f"rig = {rig!r}: mode shapes need a flexible_arm rig")
+    names = [table] if table else all_tables()
+    try:
+        return [{**compare(n, r), "curve": curve(n, r)} for n in names]
+    except KeyError as exc:
+        raise InputError(f"table = {table!r}: {exc.args[0]}") from None
