@@ -9,7 +9,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter, Request, status
+from contextlib import contextmanager
+
+from fastapi import APIRouter, HTTPException, Request, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from plant.errors import InputError
@@ -17,6 +19,20 @@ from server.auth import Operator, Viewer
 from server.routes.deps import ExperimentDep, Manager
 
 router = APIRouter(tags=["analysis"])
+
+
+@contextmanager
+def _session_404():
+    """An unknown session id is a 404 naming it, never a 500."""
+    try:
+        from sessions.store import SessionNotFound
+    except ImportError:  # pragma: no cover - sessions always ship with the server
+        yield
+        return
+    try:
+        yield
+    except SessionNotFound as exc:
+        raise HTTPException(status_code=404, detail=str(exc)) from None
 
 
 def _jobs(request: Request):
@@ -60,7 +76,8 @@ class ProgrammeIn(BaseModel):
 @router.post("/api/sessions/{session_id}/analysis", status_code=status.HTTP_202_ACCEPTED,
              summary="analyse a session (live or imported): returns a job")
 def start_analysis(session_id: str, request: Request, _: Viewer) -> dict[str, Any]:
-    return _jobs(request).start(session_id).view()
+    with _session_404():
+        return _jobs(request).start(session_id).view()
 
 
 @router.get("/api/analysis/{job_id}", summary="progress of an analysis job, then its result (spec §3)")
@@ -74,7 +91,8 @@ def job_series(job_id: str, request: Request, _: Viewer, points: int = 3000) -> 
     job = jobs.get(job_id)
     if job.state != "done":
         raise InputError(f"analysis job {job_id[:8]} is {job.state}; the curves come when it is done")
-    res = jobs.result_for(job.session_id)
+    with _session_404():
+        res = jobs.result_for(job.session_id)
     out = res.series(max_points=max(200, min(points, 20000)))
     out["failures"] = {"baseline": res.failures(res.discovery.baseline), "final": res.failures(res.discovery.final)}
     out["ladder"] = job.result.get("ladder", []) if job.result else []
@@ -86,7 +104,8 @@ def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> 
     from analysis.api import simulate_choice
     from plant.effects import Effect, apply_effects
 
-    res = _jobs(request).result_for(session_id)
+    with _session_404():
+        res = _jobs(request).result_for(session_id)
     effects = [Effect(e.effect, e.params) for e in body.effects]
     apply_effects(res.rig, effects)  # 422 naming the effect and parameter before anything runs
     return simulate_choice(res, effects)

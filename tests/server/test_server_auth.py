@@ -23,7 +23,8 @@ def commands(eid):
             ("PUT", f"/api/experiments/{eid}/setpoint", {"theta": 0.1}),
             ("PUT", f"/api/experiments/{eid}/gains", {"gains": {}}),
             ("POST", "/api/estop", None),
-            ("POST", "/api/estop/reset", None)]
+            ("POST", "/api/estop/reset", None),
+            ("POST", "/api/programmes", {"rig": "flexarm-default", "effect": "hub_coulomb_friction"})]
 
 
 def test_the_command_list_covers_every_mutating_route(client, eid):
@@ -34,7 +35,7 @@ def test_the_command_list_covers_every_mutating_route(client, eid):
     assert mine == listed
 
 
-@pytest.mark.parametrize("i", range(6))
+@pytest.mark.parametrize("i", range(7))
 def test_command_refuses_missing_and_viewer_token(client, eid, i):
     method, path, body = commands(eid)[i]
     r = client.request(method, path, json=body)
