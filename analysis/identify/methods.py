@@ -95,6 +95,12 @@ def run_free(rig: FlexArmRig, rec: Record, hub: str = "auto", max_modes: int = 6
             warnings.append(f"mode {k + 1}: damped too heavily for a clean logarithmic decrement "
                             f"(its band-pass rings down at {b.decrement['filter_decay']:.3g}/s, the mode at "
                             f"{md.fit.sigma:.3g}/s); use the fitted ζ")
+    if hub == "locked" and "torque" in rec:
+        seg_tq = rec["torque"][spec.segment.start:spec.segment.stop]
+        if np.ptp(seg_tq) > 1e-3 * rig.motor.peak_torque:
+            warnings.append(f"the hub was held by the torque itself (it moved by {np.ptp(seg_tq):.3g} N m during the "
+                            "vibration): a controller's hold is a spring, not a lock, so the frequencies lie between "
+                            "the hub-locked and hub-free ones; compare with the locked model only for a stiff hold")
     if "theta_dot" in rec and hub == "free":
         seg = rec["theta_dot"][spec.segment.start:spec.segment.stop]
         rate = float(np.sqrt(np.mean(seg**2)))

@@ -116,3 +116,14 @@ def test_braked_rig_model_check():
     f_free, _ = damped_truth(braked(RIG), 0.0, "free")
     f_lock, _ = damped_truth(RIG, 0.0, "locked")
     assert np.allclose(f_free, f_lock, rtol=1e-5)
+
+
+def test_a_hub_held_by_a_controller_is_flagged():
+    from plant.simulate import simulate
+
+    x0 = np.zeros(7)
+    x0[1] = 0.01
+    rec = simulate(RIG, lambda k, t, y: -1000.0 * y[0] - 1.0 * y[1], 6.0, ["modal_damping:ratio=0.01"], seed=2, x0=x0)
+    res = identify(RIG, rec)
+    assert res["method"] == "free" and res["free"]["hub"] == "locked"
+    assert any("held by the torque" in w for w in res["warnings"])
