@@ -181,20 +181,36 @@ def _param_sigma(f: discover.Fit, ctx) -> dict:
 
 
 STRUCTURES = ("consistent", "linear", "softening")
+SWITCH_RATIO = 0.5  # another structure must halve the error to replace the physics default
 
 
-def _choose_structure(rig: FlexArmRig, data: Data, progress: Progress) -> tuple[ArmFamily, list[dict]]:
-    """Evaluate the nominal model in each numerical structure; keep the best (not a physical effect)."""
+def _structures(rig: FlexArmRig) -> list[Nominal]:
+    """The physics default first (the rig's basis, consistent second order: physics-notes §1), then the rest."""
     bases = [rig.model.boundary] + [b for b in ("pinned-free", "clamped-free") if b != rig.model.boundary]
+    return [Nominal(b, t) for b in bases for t in STRUCTURES]
+
+
+def _choose_structure(rig: FlexArmRig, data: Data, progress: Progress, effects: list[Effect] = (),
+                      rows_out: list | None = None) -> tuple[ArmFamily, list[dict]]:
+    """Evaluate the model in each numerical structure (not a physical effect) and pick one.
+
+    The physics default stays unless another structure at least halves the
+    error: a wrong structure costs tens of times the noise (the nonlinear terms
+    at a few rad/s, the root strain of a truncated basis), while a hidden
+    effect dominates the error and makes all structures look alike — a small
+    advantage then says nothing about the structure.
+    """
     fams, rows = [], []
-    for b in bases:
-        for terms in STRUCTURES:
-            fam = ArmFamily(rig, data, Nominal(b, terms))
-            ev = fam.evaluate([])
-            fams.append((ev.cost, fam))
-            rows.append({"boundary": b, "terms": terms, "description": TERMS[terms], "cost": round(ev.cost, 6)})
+    for nom in _structures(rig):
+        fam = ArmFamily(rig, data, nom)
+        ev = fam.evaluate(list(effects))
+        fams.append((ev.cost, fam))
+        rows.append({"boundary": nom.boundary, "terms": nom.terms, "description": TERMS[nom.terms],
+                     "cost": round(ev.cost, 6)})
     progress(0.1, "chose the nominal model's structure")
     i = int(np.argmin([c for c, _ in fams]))
+    if fams[i][0] > SWITCH_RATIO * fams[0][0]:
+        i = 0
     for j, r in enumerate(rows):
         r["chosen"] = j == i
     return fams[i][1], rows
@@ -221,6 +237,16 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     engine = Engine(family, progress, workers=workers)
     try:
         disc = discover.run(family, engine, windows)
+        if isinstance(rig, FlexArmRig) and disc.verdict:
+            # the structure again, now with the effects in: hidden effects may have masked it
+            found = [f.effect for f in disc.verdict]
+            fam2, rows2 = _choose_structure(rig, data, lambda f, m: None, found)
+            if fam2.nominal != family.nominal:
+                progress(0.92, f"structure revised to {fam2.nominal.describe(rig.model.modes)}; searching again")
+                engine.close()
+                family, structure = fam2, rows2
+                engine = Engine(family, progress, workers=workers)
+                disc = discover.run(family, engine, windows)
         ctx = discover.make_context(family, disc.baseline, windows)
     finally:
         engine.close()
