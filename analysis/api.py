@@ -92,6 +92,17 @@ class AnalysisResult:
             "final": {"channels": self._channels(disc.final), "free_run": self._free_channels(disc.final),
                       "cost": round(disc.final.cost, 6)},
         }
+        floor = float(np.mean(disc.noise_floor))
+        explained = bool(disc.final.cost <= discover.NOISE_MARGIN * floor * 1.5)
+        out["explained"] = explained
+        if not explained:
+            worst = sorted(zip(self.data.outputs, disc.final.cost_channels), key=lambda kv: -kv[1])[:2]
+            out["unexplained"] = (
+                f"The model{' with ' + ', '.join(out['verdict']) if out['verdict'] else ''} still misses: its "
+                f"prediction error is {np.sqrt(disc.final.cost / floor):.1f}× what noise explains (worst in "
+                f"{', '.join(c for c, _ in worst)}), and no further effect of the library removes a significant "
+                "part of it. Look at the failure windows and the residual spectrum: something outside the "
+                "library is at work, or the rig file is wrong (try armlab identify).")
         out["effects"] = [{"effect": f.sig.id, "params": _jsonable(f.params),
                            "uncertainty": _jsonable(_param_sigma(f, self.context))} for f in disc.verdict]
         out["ladder"] = [{"step": name, "cost": round(ev.cost, 6), "fit_percent": round(self._fit_percent(ev), 3)}

@@ -48,7 +48,13 @@ def run_analyze(args: argparse.Namespace) -> int:
     for c in out["candidates"]:
         mark = "*" if c["effect"] in out["verdict"] else " "
         print(f" {mark} {c['effect']:24s} removes {100 * c['error_reduction']:5.1f} %  {c['params']}")
-    print(f"verdict: {', '.join(out['verdict']) or 'nothing missing (the nominal model explains the data)'}")
+    if out["verdict"]:
+        print(f"verdict: {', '.join(out['verdict'])}")
+    else:
+        print("verdict: nothing from the library" + (" (the nominal model explains the data within its noise)"
+                                                     if out["explained"] else ""))
+    if not out["explained"]:
+        print(out["unexplained"])
     for c in out["candidates"]:
         if c["effect"] in out["verdict"]:
             print(f"\n{c['effect']}: {c['explanation']}")

@@ -62,6 +62,14 @@ def test_text_output(coulomb_csv, capsys):
     assert "verdict: hub_coulomb_friction" in out and "Coulomb friction" in out
 
 
+def test_unexplained_records_say_so(coulomb_csv, capsys):
+    from analysis.api import analyze
+    from plant.measurement import read_csv
+
+    j = analyze(ARM, read_csv(coulomb_csv)).to_json()
+    assert j["explained"] is True and "unexplained" not in j
+
+
 def _write(tmp_path, rec, name="d.csv"):
     p = tmp_path / name
     rec.write_csv(p)
