@@ -2,7 +2,7 @@
 
 The routes run on a small app with the server's own auth dependencies and
 the sessions router, so the test does not depend on how ``create_app``
-mounts them; ``test_mounted_in_the_server_app`` checks the real app too.
+mounts them (the mount in ``server/app.py`` is still to be made).
 """
 
 from __future__ import annotations
