@@ -174,14 +174,14 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         return JSONResponse({"detail": str(exc)}, status_code=503)
 
     from server.analysis_jobs import JobNotFound
-    from server.routes import analysis, drivers, estop, experiments, rigs, status, telemetry
+    from server.routes import analysis, drivers, estop, experiments, identify, rigs, status, telemetry
 
     @app.exception_handler(JobNotFound)
     async def _no_job(request: Request, exc: JobNotFound) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=404)
 
     for r in (status.router, rigs.router, drivers.router, experiments.router, estop.router, telemetry.router,
-              analysis.router):
+              analysis.router, identify.router):
         app.include_router(r)
     app.state.store = None
     app.state.analysis_jobs = None

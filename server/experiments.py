@@ -195,9 +195,20 @@ class ExperimentManager:
         return list(self.controllers.controller_names(kind))
 
     def rig(self, name: str) -> tuple[Rig, str]:
+        """The rig to run: the version accepted through /api/rig-versions if there is one, else as loaded.
+
+        Sessions store the rig file as run (and its digest), so accepting a
+        correction changes what new experiments use, never what old ones were.
+        """
         hit = self.rigs.get(name)
         if hit is None:
             raise InputError(f"rig = {name!r}: unknown rig; known: {', '.join(sorted(self.rigs))}")
+        from analysis.identify.versions import RigVersions
+
+        current = RigVersions(self.settings.data_dir / "rigs").current(name)
+        if current is not None:
+            rig, meta = current
+            return rig, f"accepted version {str(meta.get('digest', ''))[:12]} of {hit[1]}"
         return hit
 
     # ---- start

@@ -27,12 +27,29 @@ def commands(eid):
             ("POST", "/api/programmes", {"rig": "flexarm-default", "effect": "hub_coulomb_friction"})]
 
 
+# Mutating routes that command no rig (they compute, or change what new runs will use), and the
+# token they need. Every other mutating route must be in commands() above.
+NOT_COMMANDS = {
+    ("POST", "/api/identify/sessions/{session_id}"): "viewer",   # identification of a stored session
+    ("POST", "/api/rig-versions/{name}"): "operator",            # a corrected rig file for new runs
+    ("PUT", "/api/view3d/options"): "viewer",                    # how the 3D view draws
+    ("PUT", "/api/view3d/follow"): "viewer",
+    ("DELETE", "/api/view3d/follow"): "viewer",
+}
+
+
 def test_the_command_list_covers_every_mutating_route(client, eid):
     paths = client.get("/openapi.json").json()["paths"]
     routes = {(m.upper(), p) for p, ops in paths.items() for m in ops if m in ("post", "put", "delete", "patch")}
     listed = {(m, p.replace(eid, "{experiment_id}")) for m, p, _ in commands(eid)}
     mine = {x for x in routes if not x[1].startswith("/api/sessions")}
-    assert mine == listed
+    assert listed <= mine
+    assert mine - listed <= set(NOT_COMMANDS), f"mutating routes neither commands nor listed: {mine - listed - set(NOT_COMMANDS)}"
+
+
+def test_rig_version_acceptance_needs_the_operator(client):
+    r = client.post("/api/rig-versions/flexarm-default", json={"updates": {"tip.mass": 0.12}}, headers=VI)
+    assert r.status_code == 403
 
 
 @pytest.mark.parametrize("i", range(7))
