@@ -4,7 +4,9 @@ Lifespan, opened in this order and closed in the mirror order::
 
     session store (mark sessions left open by a crash as 'crashed'); /api/sessions uses it
     experiment manager (a warm loop process; per-experiment tick consumers)
+    3D view (viser on loopback, its publisher thread; a tick consumer per experiment)
     ── serving ──
+    3D view: publisher and viser stopped
     experiment manager: every running experiment stopped ('stopped'), loops joined
     session store: recordings flushed and closed, store closed
 
@@ -135,9 +137,18 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         app.state.analysis_jobs = AnalysisJobs(lambda: app.state.store) if store is not None else None
         manager = ExperimentManager(settings, load_rigs(settings), ctl, factories, warm=warm_loop)
         app.state.manager = manager
+        from server.view3d import open_view3d   # the 3D view (viser on loopback; /viser/ relays to it)
+
+        view3d = await asyncio.to_thread(open_view3d, settings, {n: r for n, (r, _) in manager.rigs.items()})
+        if view3d is not None:
+            manager.consumer_factories.append(view3d.consumer)
+        app.state.view3d = view3d
         try:
             yield
         finally:
+            if view3d is not None:
+                app.state.view3d = None
+                await asyncio.to_thread(view3d.close)
             await manager.close()
             if app.state.analysis_jobs is not None:
                 app.state.analysis_jobs.close()
@@ -174,16 +185,17 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         return JSONResponse({"detail": str(exc)}, status_code=503)
 
     from server.analysis_jobs import JobNotFound
-    from server.routes import analysis, drivers, estop, experiments, identify, rigs, status, telemetry
+    from server.routes import analysis, drivers, estop, experiments, identify, rigs, status, telemetry, viser
 
     @app.exception_handler(JobNotFound)
     async def _no_job(request: Request, exc: JobNotFound) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=404)
 
     for r in (status.router, rigs.router, drivers.router, experiments.router, estop.router, telemetry.router,
-              analysis.router, identify.router):
+              viser.router, analysis.router, identify.router):
         app.include_router(r)
     app.state.store = None
+    app.state.view3d = None
     app.state.analysis_jobs = None
     app.state.programmes = {}
     if sessions_available() and importlib.util.find_spec("sessions.api") is not None:

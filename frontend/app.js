@@ -1,0 +1,166 @@
+// The dashboard's entry point: token, router, navigation, the E-stop, status polling.
+// Pages live in views/*.js (one ES module each); the REST/WebSocket client is api.js.
+
+import { Api, ApiError, findToken } from './api.js';
+import { Router } from './router.js';
+import { showError, clearError } from './components/feedback.js';
+
+/** The pages. Analysis (issue 8) and characterise (issue 9) add their entries here. */
+const ROUTES = [
+  { pattern: /^\/live$/, module: './views/live.js', nav: 'live' },
+  { pattern: /^\/sessions$/, module: './views/sessions.js', nav: 'sessions' },
+  { pattern: /^\/replay\/([0-9a-f]+)$/, module: './views/replay.js', nav: 'sessions' },
+  { pattern: /^\/compare\/([0-9a-f]+)\/([0-9a-f]+)$/, module: './views/compare.js', nav: 'sessions' },
+];
+const NAV = [
+  { id: 'live', label: 'Live', href: '#/live' },
+  { id: 'sessions', label: 'Sessions', href: '#/sessions' },
+];
+const STATUS_EVERY_MS = 2000;
+
+/**
+ * What every view receives.
+ * @typedef {object} AppContext
+ * @property {Api} api
+ * @property {Router} router
+ * @property {() => Promise<any[]>} rigs        GET /api/rigs, fetched once
+ * @property {() => any} status                 the last GET /api/status
+ * @property {(fn: (s: any) => void) => () => void} onStatus   subscribe; returns the unsubscribe
+ * @property {() => Promise<void>} refreshStatus
+ * @property {(msg: string) => void} toast
+ * @property {(win: Window) => void} armEstopKey   Esc in that window (e.g. the 3D view's frame) triggers the E-stop
+ */
+
+const api = new Api(findToken());
+let lastStatus = null;
+const statusListeners = new Set();
+let rigsPromise = null;
+
+const ctx = /** @type {AppContext} */ ({
+  api,
+  router: null,
+  rigs: () => (rigsPromise ??= api.get('/api/rigs').catch((e) => { rigsPromise = null; throw e; })),
+  status: () => lastStatus,
+  onStatus(fn) { statusListeners.add(fn); if (lastStatus) fn(lastStatus); return () => statusListeners.delete(fn); },
+  refreshStatus,
+  toast,
+  armEstopKey,
+});
+
+function toast(msg) {
+  const el = document.getElementById('toast');
+  el.textContent = msg;
+  el.classList.add('show');
+  clearTimeout(toast._t);
+  toast._t = setTimeout(() => el.classList.remove('show'), 4000);
+}
+
+async function refreshStatus() {
+  const conn = document.getElementById('conn');
+  try {
+    lastStatus = await api.get('/api/status');
+    conn.textContent = `server ${lastStatus.version} · ${lastStatus.experiments.length} running`;
+    conn.className = 'conn ok';
+    renderLatch(lastStatus.estop);
+    for (const fn of statusListeners) fn(lastStatus);
+  } catch (e) {
+    if (e instanceof ApiError && e.status === 401) askToken(e.message);
+    conn.textContent = e instanceof ApiError && e.status === 0 ? 'server unreachable' : `status: ${e.message}`;
+    conn.className = 'conn bad';
+  }
+}
+
+function renderLatch(estop) {
+  const box = document.getElementById('latch');
+  box.hidden = !estop.latched;
+  document.body.classList.toggle('latched', !!estop.latched);
+  if (estop.latched) {
+    const since = estop.since ? new Date(estop.since).toLocaleTimeString() : '';
+    document.getElementById('latch-info').textContent =
+      `by ${estop.by ?? '?'} at ${since}: no experiment starts and no setpoint or gains change is accepted until it is reset.`;
+  }
+}
+
+async function estop() {
+  const btn = document.getElementById('estop');
+  btn.classList.add('firing');
+  try {
+    const latch = await api.post('/api/estop');
+    renderLatch(latch);
+    toast(`E-stop: ${latch.stopped.length} experiment(s) stopped`);
+    document.dispatchEvent(new CustomEvent('armlab:estop', { detail: latch }));
+  } catch (e) {
+    toast(`E-STOP FAILED: ${e.message}`);
+    showError(document.getElementById('latch-error'), e);
+    document.getElementById('latch').hidden = false;
+  } finally {
+    btn.classList.remove('firing');
+    refreshStatus();
+  }
+}
+
+function askToken(message) {
+  const box = document.getElementById('token-form');
+  box.hidden = false;
+  document.getElementById('token-error').textContent = message || '';
+}
+
+/** Esc triggers the E-stop anywhere: this document and same-origin frames (the 3D view). */
+function armEstopKey(win) {
+  win.addEventListener('keydown', (e) => {
+    if (e.key === 'Escape' && !e.repeat) { e.preventDefault(); estop(); }
+  }, true);
+}
+
+function renderNav() {
+  const ul = document.getElementById('nav');
+  ul.replaceChildren(...NAV.map((n) => {
+    const li = document.createElement('li');
+    const a = document.createElement('a');
+    a.href = n.href;
+    a.textContent = n.label;
+    a.dataset.nav = n.id;
+    li.append(a);
+    return li;
+  }));
+}
+
+function init() {
+  renderNav();
+  document.getElementById('estop').addEventListener('click', estop);
+  armEstopKey(window);
+  document.getElementById('latch-reset').addEventListener('click', async () => {
+    const err = document.getElementById('latch-error');
+    clearError(err);
+    try {
+      renderLatch(await api.post('/api/estop/reset'));
+      toast('E-stop reset');
+    } catch (e) { showError(err, e); }
+    refreshStatus();
+  });
+  document.querySelector('#token-form form').addEventListener('submit', (e) => {
+    e.preventDefault();
+    api.setToken(document.getElementById('token-input').value.trim());
+    document.getElementById('token-form').hidden = true;
+    rigsPromise = null;
+    refreshStatus();
+    router.resolve();
+  });
+  if (!api.token) askToken('No token: open the URL printed by armlab serve, or paste a token here.');
+
+  const router = new Router(document.getElementById('view'), ROUTES, ctx);
+  ctx.router = router;
+  router.onchange = (route) => {
+    for (const a of document.querySelectorAll('#nav a')) {
+      if (a.dataset.nav === route.nav) a.setAttribute('aria-current', 'page');
+      else a.removeAttribute('aria-current');
+    }
+  };
+  refreshStatus();
+  setInterval(refreshStatus, STATUS_EVERY_MS);
+  router.start();
+  // for tests and the benchmark: the app's context (no secrets beyond what the page holds)
+  window.armlab = { ctx, router };
+}
+
+init();

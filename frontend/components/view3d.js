@@ -1,0 +1,119 @@
+// The 3D view: viser's client in a frame (served by the lab server at /viser/, its
+// WebSocket relayed with our token), the beam-deflection exaggeration slider, and —
+// on the replay page — "follow": the server draws the replayed session at the
+// replay's position, with the translucent model ghost. The controls travel over
+// /ws/view3d; the server lets go of a follow when this page's socket closes.
+
+import { h, showError, clearError } from './feedback.js';
+
+const FOLLOW_RENEW_MS = 1000;
+
+export class View3D {
+  /**
+   * @param {HTMLElement} parent
+   * @param {import('../app.js').AppContext} ctx
+   * @param {{caption?: string}} [opts]
+   */
+  constructor(parent, ctx, opts = {}) {
+    this.ctx = ctx;
+    this.state = null;
+    this._lastFollow = 0;
+    this._pending = null;
+    const sliderId = `exag-${Math.random().toString(36).slice(2, 8)}`;
+    this.slider = h('input', { id: sliderId, type: 'range', min: 1, max: 50, step: 1, value: 5,
+      'aria-describedby': `${sliderId}-v` });
+    this.value = h('output', { id: `${sliderId}-v`, for: sliderId }, '× 5');
+    this.err = h('p', { class: 'error-text', role: 'alert' });
+    this.sources = h('p', { class: 'view3d-sources', 'aria-live': 'polite' }, 'connecting to the 3D view …');
+    const detailId = `${sliderId}-detail`;
+    this.detail = h('select', { id: detailId },
+      h('option', { value: '1' }, 'full'), h('option', { value: '0.5' }, 'half'));
+    this.detail.value = localStorage.getItem('armlab_3d_detail') ?? (softwareWebGL() ? '0.5' : '1');
+    this.frame = h('iframe', { src: this.frameUrl(), title: '3D view: flexible arm (left) and SCARA (right)', class: 'view3d-frame' });
+    this.el = h('section', { class: 'panel view3d', 'aria-label': '3D view' },
+      h('div', { class: 'view3d-head' },
+        h('h2', {}, opts.caption ?? '3D view'),
+        h('label', { for: sliderId }, 'Beam deflection drawn'), this.slider, this.value,
+        h('label', { for: detailId, title: 'rendering resolution: half costs a quarter of the pixels' }, 'Detail'), this.detail),
+      this.frame, this.sources, this.err);
+    this.detail.addEventListener('change', () => {
+      localStorage.setItem('armlab_3d_detail', this.detail.value);
+      this.frame.src = this.frameUrl();
+    });
+    parent.append(this.el);
+    this.frame.addEventListener('load', () => {
+      try { ctx.armEstopKey(this.frame.contentWindow); } catch { /* not same-origin: the button still works */ }
+    });
+    this.slider.addEventListener('input', () => { this.value.textContent = `× ${this.slider.value}`; });
+    this.slider.addEventListener('change', () => this.send({ exaggeration: Number(this.slider.value) }));
+    this.connect();
+  }
+
+  /** viser's page; `fixedDpr` below 1 renders fewer pixels (software WebGL reads every frame back). */
+  frameUrl() {
+    return this.detail.value === '1' ? '/viser/' : `/viser/?fixedDpr=${this.detail.value}`;
+  }
+
+  connect() {
+    const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
+    const token = encodeURIComponent(this.ctx.api.token ?? '');
+    this.ws = new WebSocket(`${proto}//${location.host}/ws/view3d?token=${token}`);
+    this.ws.onopen = () => { if (this._pending) { this.ws.send(JSON.stringify(this._pending)); this._pending = null; } };
+    this.ws.onmessage = (ev) => {
+      const m = JSON.parse(ev.data);
+      if (m.type === 'error') { showError(this.err, new Error(m.msg)); return; }
+      if (m.type === 'state') this.show(m);
+    };
+    this.ws.onclose = (ev) => {
+      if (this.closed) return;
+      this.sources.textContent = ev.code === 1008 ? '3D view: the server refused the token'
+        : '3D view disconnected; retrying …';
+      setTimeout(() => { if (!this.closed) this.connect(); }, 2000);
+    };
+  }
+
+  show(m) {
+    this.state = m;
+    clearError(this.err);
+    if (document.activeElement !== this.slider) {
+      this.slider.value = String(Math.min(50, m.exaggeration));
+      this.value.textContent = `× ${m.exaggeration}`;
+    }
+    const parts = Object.entries(m.sources).map(([k, v]) => `${k === 'scara' ? 'SCARA' : 'arm'}: ${v}`);
+    this.sources.textContent = parts.length ? parts.join(' · ') : 'no experiment yet: the rigs are drawn at rest';
+  }
+
+  send(obj) {
+    if (this.ws.readyState === WebSocket.OPEN) this.ws.send(JSON.stringify(obj));
+    else this._pending = obj;
+  }
+
+  /**
+   * Ask the server to draw `session` at `position` (s); at most once a second unless `now`.
+   * @param {string} session @param {number} position @param {number} speed @param {boolean} paused @param {boolean} [now]
+   */
+  follow(session, position, speed, paused, now = false) {
+    const t = performance.now();
+    if (!now && t - this._lastFollow < FOLLOW_RENEW_MS) return;
+    this._lastFollow = t;
+    this.send({ follow: { session, position, speed, paused } });
+  }
+
+  destroy() {
+    this.closed = true;
+    this.ws.close();
+    this.el.remove();
+  }
+}
+
+/** True when WebGL runs in software (SwiftShader, llvmpipe): every 3D frame then costs the main thread. */
+function softwareWebGL() {
+  try {
+    const gl = document.createElement('canvas').getContext('webgl');
+    if (!gl) return true;
+    const ext = gl.getExtension('WEBGL_debug_renderer_info');
+    const name = ext ? gl.getParameter(ext.UNMASKED_RENDERER_WEBGL) : gl.getParameter(gl.RENDERER);
+    gl.getExtension('WEBGL_lose_context')?.loseContext();
+    return /swiftshader|llvmpipe|software/i.test(String(name));
+  } catch { return true; }
+}

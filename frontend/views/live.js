@@ -1,0 +1,322 @@
+// Live page: choose rig, driver and controller; start/stop; setpoint with its limits;
+// gains; loop health; the 3D view and four live plots.
+
+import { h, showError, clearError } from '../components/feedback.js';
+import { TelemetryCharts, plotChannels } from '../components/charts.js';
+import { GainsPanel } from '../components/gains.js';
+import { View3D } from '../components/view3d.js';
+
+export const title = 'Live';
+
+const HEALTH_EVERY_MS = 1000;
+const SETPOINT_FIELDS = {
+  flexible_arm: { joints: [['theta', 'θ', 'rad']] },
+  scara: { joints: [['theta1', 'θ₁', 'rad'], ['theta2', 'θ₂', 'rad'], ['d3', 'd₃', 'm']],
+    tool: [['x', 'x', 'm'], ['y', 'y', 'm'], ['z', 'z', 'm']] },
+};
+
+/** @param {HTMLElement} root @param {import('../app.js').AppContext} ctx */
+export function mount(root, ctx) {
+  const page = new LivePage(root, ctx);
+  page.init();
+  window.armlab.live = page;
+  return { unmount: () => { page.destroy(); if (window.armlab.live === page) delete window.armlab.live; } };
+}
+
+class LivePage {
+  constructor(root, ctx) {
+    this.ctx = ctx;
+    this.api = ctx.api;
+    this.exp = null;
+    this.stream = null;
+    this.charts = null;
+    this.rigs = [];
+    this.timers = [];
+    this.spMode = 'joints';
+
+    this.rigSel = h('select', { id: 'rig', name: 'rig' });
+    this.driverSel = h('select', { id: 'driver', name: 'driver' });
+    this.ctlSel = h('select', { id: 'controller', name: 'controller' });
+    this.seed = h('input', { id: 'seed', name: 'seed', type: 'number', value: 1, step: 1, inputmode: 'numeric' });
+    this.noise = h('input', { id: 'noise', name: 'noise', type: 'checkbox', checked: true });
+    this.effects = h('input', { id: 'effects', name: 'effects', type: 'text', placeholder: 'e.g. hub_coulomb_friction:torque=0.05',
+      'aria-describedby': 'effects-help' });
+    this.startBtn = h('button', { type: 'submit', id: 'start', class: 'primary' }, 'Start');
+    this.stopBtn = h('button', { type: 'button', id: 'stop' }, 'Stop');
+    this.state = h('p', { id: 'exp-state', class: 'state', role: 'status', 'aria-live': 'polite' }, 'No experiment running.');
+    this.expErr = h('p', { id: 'exp-error', class: 'error-text', role: 'alert' });
+    this.simOpts = h('fieldset', { class: 'sim-opts' }, h('legend', {}, 'Simulator'),
+      h('div', { class: 'row' }, h('label', { for: 'seed' }, 'Seed'), this.seed,
+        this.noise, h('label', { for: 'noise' }, 'sensor noise')),
+      h('label', { for: 'effects' }, 'Effects (comma-separated)'), this.effects,
+      h('p', { id: 'effects-help', class: 'help' }, 'Physics the nominal model leaves out, added to the simulated rig.'));
+    this.expForm = h('form', { class: 'exp-form', novalidate: true },
+      h('div', { class: 'grid2' },
+        h('label', { for: 'rig' }, 'Rig'), this.rigSel,
+        h('label', { for: 'driver' }, 'Driver'), this.driverSel,
+        h('label', { for: 'controller' }, 'Controller'), this.ctlSel),
+      this.simOpts,
+      h('div', { class: 'row' }, this.startBtn, this.stopBtn),
+      this.state, this.expErr);
+
+    this.spFields = h('div', { class: 'sp-fields' });
+    this.spModeBox = h('div', { class: 'row sp-mode', role: 'radiogroup', 'aria-label': 'setpoint in' });
+    this.duration = h('input', { id: 'sp-duration', name: 'duration', type: 'number', step: 'any', placeholder: 'quickest',
+      'aria-describedby': 'sp-duration-help' });
+    this.spBtn = h('button', { type: 'submit', id: 'sp-apply' }, 'Move');
+    this.spErr = h('p', { id: 'sp-error', class: 'error-text', role: 'alert' });
+    this.spInfo = h('p', { id: 'sp-info', class: 'muted', 'aria-live': 'polite' });
+    this.spForm = h('form', { class: 'sp-form', novalidate: true },
+      this.spModeBox, this.spFields,
+      h('div', { class: 'grid3' },
+        h('label', { for: 'sp-duration' }, 'Duration'), this.duration, h('span', { class: 'unit' }, 's')),
+      h('p', { id: 'sp-duration-help', class: 'help' }, 'Empty: the quickest smooth move within the torque budget; 0: a step.'),
+      h('div', { class: 'row' }, this.spBtn), this.spErr, this.spInfo);
+
+    this.health = h('dl', { class: 'health', id: 'health' });
+    this.healthWarn = h('p', { class: 'warning', role: 'status' });
+
+    const controls = h('aside', { class: 'controls', 'aria-label': 'experiment controls' },
+      h('section', { class: 'panel', 'aria-labelledby': 'exp-h' }, h('h2', { id: 'exp-h' }, 'Experiment'), this.expForm),
+      h('section', { class: 'panel', 'aria-labelledby': 'sp-h' }, h('h2', { id: 'sp-h' }, 'Setpoint'), this.spForm));
+    controls.append(h('section', { class: 'panel', 'aria-labelledby': 'health-h' }, h('h2', { id: 'health-h' }, 'Loop health'),
+      this.health, this.healthWarn));
+    this.mainCol = h('div', { class: 'main-col' });
+    this.chartsBox = h('section', { class: 'panel charts-panel', 'aria-label': 'live plots' });
+    root.append(h('div', { class: 'live' }, controls, this.mainCol));
+    this.view3d = new View3D(this.mainCol, ctx);
+    this.mainCol.append(this.chartsBox);
+    this.gainsPanel = new GainsPanel(this.mainCol, ctx);
+
+    this.rigSel.addEventListener('change', () => this.rigChanged());
+    this.driverSel.addEventListener('change', () => { this.simOpts.hidden = this.driverSel.value !== 'sim'; });
+    this.expForm.addEventListener('submit', (e) => { e.preventDefault(); this.start(); });
+    this.stopBtn.addEventListener('click', () => this.stop());
+    this.spForm.addEventListener('submit', (e) => { e.preventDefault(); this.setpoint(); });
+    this._onEstop = () => this.refreshExperiment();
+    document.addEventListener('armlab:estop', this._onEstop);
+  }
+
+  async init() {
+    try {
+      const [rigs, drivers, exps] = await Promise.all([this.ctx.rigs(), this.api.get('/api/drivers'),
+        this.api.get('/api/experiments')]);
+      this.rigs = rigs;
+      this.rigSel.replaceChildren(...rigs.map((r) => h('option', { value: r.name },
+        `${r.name} (${r.kind === 'scara' ? 'SCARA' : 'flexible arm'})`)));
+      this.driverSel.replaceChildren(...drivers.map((d) => h('option', { value: d.name, title: d.summary }, d.name)));
+      this.driverSel.value = drivers.some((d) => d.name === 'sim') ? 'sim' : drivers[0]?.name;
+      const running = exps.find((e) => e.state === 'running' || e.state === 'starting');
+      const arm = rigs.find((r) => r.kind === 'flexible_arm');
+      if (running) this.rigSel.value = running.rig;
+      else if (arm) this.rigSel.value = arm.name;
+      this.rigChanged(exps);
+    } catch (e) { showError(this.expErr, e); }
+  }
+
+  get rig() { return this.rigs.find((r) => r.name === this.rigSel.value); }
+
+  /** A new rig chosen: its controllers, setpoint fields and limits, plots; attach to its running experiment. */
+  async rigChanged(exps) {
+    const rig = this.rig;
+    if (!rig) return;
+    const prev = this.ctlSel.value;
+    this.ctlSel.replaceChildren(...rig.controllers.map((c) => h('option', { value: c }, c)));
+    if (rig.controllers.includes(prev)) this.ctlSel.value = prev;
+    else if (rig.controllers.includes('lqr')) this.ctlSel.value = 'lqr';
+    this.renderSetpointFields();
+    if (!this.charts || this.charts.kind !== rig.kind) this.makeCharts(rig.kind, rig);
+    try {
+      exps = exps || await this.api.get('/api/experiments');
+      const mine = exps.find((e) => e.rig === rig.name && (e.state === 'running' || e.state === 'starting'));
+      if (mine) this.attach(mine);
+      else if (!this.exp || this.exp.rig !== rig.name) this.detach('No experiment running on this rig.');
+    } catch (e) { showError(this.expErr, e); }
+  }
+
+  makeCharts(kind, rig) {
+    this.charts?.destroy();
+    const units = Object.fromEntries((rig?.channels || []).map((c) => [c.name, c.unit]));
+    this.charts = new TelemetryCharts(this.chartsBox, kind, units);
+  }
+
+  renderSetpointFields() {
+    const rig = this.rig;
+    const spec = SETPOINT_FIELDS[rig.kind];
+    const modes = Object.keys(spec);
+    if (!modes.includes(this.spMode)) this.spMode = modes[0];
+    this.spModeBox.replaceChildren();
+    if (modes.length > 1) {
+      for (const m of modes) {
+        const id = `sp-mode-${m}`;
+        const r = h('input', { type: 'radio', name: 'sp-mode', id, value: m, checked: m === this.spMode });
+        r.addEventListener('change', () => { this.spMode = m; this.renderSetpointFields(); });
+        this.spModeBox.append(r, h('label', { for: id }, m === 'joints' ? 'joints' : 'tool position (straight line)'));
+      }
+    }
+    const lim = rig.setpoint_limits || {};
+    this.spFields.replaceChildren(h('div', { class: 'grid3' }, ...spec[this.spMode].flatMap(([name, sym, unit]) => {
+      const id = `sp-${name}`;
+      const l = lim[name];
+      const limits = l ? `limits ${l[0].toFixed(3)} … ${l[1].toFixed(3)} ${unit}` : 'within reach';
+      return [h('label', { for: id }, sym),
+        h('input', { id, name, type: 'number', step: 'any', required: true, 'aria-describedby': `${id}-lim sp-error` }),
+        h('span', { class: 'unit', id: `${id}-lim` }, `${unit} · ${limits}`)];
+    })));
+    const durLim = lim.duration;
+    this.duration.title = durLim ? `${durLim[0]} … ${durLim[1]} s` : '';
+  }
+
+  setRunningUi(running) {
+    this.startBtn.disabled = running;
+    this.stopBtn.disabled = !running;
+    this.spBtn.disabled = !running;
+    this.rigSel.disabled = false;
+  }
+
+  async start() {
+    clearError(this.expErr, this.expForm);
+    const body = { rig: this.rigSel.value, driver: this.driverSel.value, controller: this.ctlSel.value };
+    if (body.driver === 'sim') {
+      const opts = { noise: this.noise.checked };
+      if (this.seed.value !== '') opts.seed = Number(this.seed.value);
+      const fx = this.effects.value.split(',').map((s) => s.trim()).filter(Boolean);
+      if (fx.length) opts.effects = fx;
+      body.driver_options = opts;
+    }
+    this.startBtn.disabled = true;
+    this.state.textContent = `Starting ${body.controller} on ${body.rig} (${body.driver}) …`;
+    try {
+      const exp = await this.api.post('/api/experiments', body);
+      this.attach(exp);
+      this.ctx.refreshStatus();
+    } catch (e) {
+      showError(this.expErr, e, this.expForm);
+      this.state.textContent = 'Not started.';
+      this.startBtn.disabled = false;
+    }
+  }
+
+  async stop() {
+    if (!this.exp) return;
+    clearError(this.expErr);
+    this.stopBtn.disabled = true;
+    try {
+      this.showExperiment(await this.api.post(`/api/experiments/${this.exp.id}/stop`));
+    } catch (e) { showError(this.expErr, e); this.stopBtn.disabled = false; }
+    this.ctx.refreshStatus();
+  }
+
+  /** Follow a running experiment: stream, plots, gains, loop health. */
+  attach(exp) {
+    if (this.exp?.id === exp.id && this.stream && !this.stream.closed) { this.showExperiment(exp); return; }
+    this.detach();
+    this.exp = exp;
+    const rig = this.rigs.find((r) => r.name === exp.rig);
+    if (this.rigSel.value !== exp.rig) { this.rigSel.value = exp.rig; this.renderSetpointFields(); }
+    this.makeCharts(exp.kind, rig);
+    this.showExperiment(exp);
+    this.stream = this.api.stream({ experiment: exp.id, channels: plotChannels(exp.kind) }, {
+      telemetry: (m) => this.charts.push(m.samples),
+      event: (m) => { if (m.kind === 'setpoint') this.spInfo.textContent = `setpoint in force: ${describeSetpoint(m.payload)}`; },
+      end: (m) => { this.exp = { ...this.exp, state: 'stopped', end_reason: m.reason, end_detail: m.detail }; this.showExperiment(this.exp); this.refreshExperiment(); },
+      error: (d) => showError(this.expErr, new Error(d)),
+    });
+    this.gainsPanel.load(exp);
+    this.timers.push(setInterval(() => this.refreshExperiment(), HEALTH_EVERY_MS));
+  }
+
+  detach(message) {
+    this.stream?.close();
+    this.stream = null;
+    this.timers.forEach(clearInterval);
+    this.timers = [];
+    if (message) {
+      this.exp = null;
+      this.state.textContent = message;
+      this.gainsPanel.load(null);
+      this.health.replaceChildren();
+      this.setRunningUi(false);
+    }
+  }
+
+  async refreshExperiment() {
+    if (!this.exp) return;
+    try {
+      const e = await this.api.get(`/api/experiments/${this.exp.id}`);
+      this.showExperiment(e);
+      this.showHealth(e.loop);
+      if (e.state !== 'running' && e.state !== 'starting') {
+        this.timers.forEach(clearInterval);
+        this.timers = [];
+        this.gainsPanel.setEnabled(false);
+      }
+    } catch (err) { showError(this.expErr, err); }
+  }
+
+  showExperiment(e) {
+    this.exp = { ...this.exp, ...e };
+    const running = e.state === 'running' || e.state === 'starting';
+    this.setRunningUi(running);
+    this.state.dataset.state = e.state;
+    this.state.dataset.reason = e.end_reason ?? '';
+    this.state.textContent = running
+      ? `Running: ${e.controller} on ${e.rig} (${e.driver}), experiment ${e.id}${e.session_id ? `, recorded as session ${e.session_id.slice(0, 8)}` : ''}.`
+      : `Stopped (${e.end_reason ?? e.state})${e.end_detail ? `: ${e.end_detail}` : ''}. Experiment ${e.id}${e.session_id ? `, session ${e.session_id.slice(0, 8)}` : ''}.`;
+    if (e.setpoint) this.spInfo.textContent = `setpoint in force: ${describeSetpoint(e.setpoint)}`;
+  }
+
+  showHealth(loop) {
+    if (!loop) return;
+    const f = (v, d = 1) => (v == null ? '–' : Number(v).toFixed(d));
+    const items = [
+      ['rate', `${f(loop.rate_hz, 2)} Hz (nominal ${f(loop.nominal_rate_hz, 0)})`],
+      ['period error p99', `${f(loop.period_error_p99_us)} µs`],
+      ['lateness p99', `${f(loop.lateness_p99_us)} µs`],
+      ['overruns', loop.overruns ?? '–'],
+      ['cycles', loop.cycles ?? '–'],
+      ['stale cycles', loop.stale_cycles ?? '–'],
+      ['scheduler', loop.scheduler ?? '–'],
+    ];
+    this.health.replaceChildren(...items.flatMap(([k, v]) => [h('dt', {}, k), h('dd', { 'data-key': k }, String(v))]));
+    this.healthWarn.textContent = loop.warning ?? '';
+  }
+
+  async setpoint() {
+    clearError(this.spErr, this.spForm);
+    if (!this.exp) return;
+    const body = {};
+    for (const [name] of SETPOINT_FIELDS[this.rig.kind][this.spMode]) {
+      const v = this.spForm.querySelector(`[name="${name}"]`).value;
+      if (v === '') { showError(this.spErr, new Error(`${name}: enter a value`)); return; }
+      body[name] = Number(v);
+    }
+    if (this.duration.value !== '') body.duration = Number(this.duration.value);
+    this.spBtn.disabled = true;
+    try {
+      const r = await this.api.put(`/api/experiments/${this.exp.id}/setpoint`, body);
+      this.spInfo.textContent = `moving: ${describeSetpoint(r.setpoint)}`;
+    } catch (e) {
+      showError(this.spErr, e, this.spForm);
+    } finally {
+      this.spBtn.disabled = !(this.exp && this.exp.state === 'running');
+    }
+  }
+
+  destroy() {
+    this.detach();
+    document.removeEventListener('armlab:estop', this._onEstop);
+    this.charts?.destroy();
+    this.view3d.destroy();
+  }
+}
+
+function describeSetpoint(sp) {
+  if (!sp) return '–';
+  const parts = [];
+  for (const [k, u] of [['theta', 'rad'], ['theta1', 'rad'], ['theta2', 'rad'], ['d3', 'm'], ['x', 'm'], ['y', 'm'], ['z', 'm']]) {
+    if (sp[k] != null) parts.push(`${k} = ${Number(sp[k]).toFixed(3)} ${u}`);
+  }
+  if (sp.duration != null) parts.push(sp.duration === 0 ? 'step' : `over ${Number(sp.duration).toFixed(2)} s${sp.stretched ? ' (stretched)' : ''}`);
+  return parts.join(', ');
+}

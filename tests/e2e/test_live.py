@@ -1,0 +1,119 @@
+"""The live page in headless Chromium against a real server (sim driver): open with the token,
+start an experiment, the plots' data change, a setpoint moves θ (and the 3D scene), a refused
+setpoint and an unstable gain set show the server's words, Esc E-stops the run."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from conftest import OPERATOR, chart_stats, dismiss_webgl_notice, shot, wait_until
+
+pytestmark = pytest.mark.browser
+
+# the thesis's printed K (appendix F): refused on the default rig (largest |λ| 14.3, docs/controllers.md)
+THESIS_K = [18.2509, -152.2272, 694.8328, 23.4669, -62.0609, -61.2133]
+
+
+def hub_angle(wxyz) -> float:
+    return 2 * math.atan2(wxyz[3], wxyz[0])
+
+
+def test_live_run_setpoint_gains_estop(server, page):
+    page.goto(server.url("/", OPERATOR))
+    page.wait_for_selector("#rig option", state="attached")
+    assert "token=" not in page.url            # the token left the address bar; the tab keeps it
+    assert page.input_value("#rig") == "flexarm-default"
+    page.select_option("#controller", "lqr")
+    assert page.locator("#sp-theta-lim").inner_text().endswith("limits -3.142 … 3.142 rad")
+
+    page.click("#start")
+    page.wait_for_selector("#exp-state[data-state=running]")
+    exp_id = page.evaluate("window.armlab.live.exp.id")
+    assert server.ok("GET", f"/api/experiments/{exp_id}")["state"] == "running"
+
+    # the plots' data change over time: every plot's newest sample moves on and its point count grows
+    first = wait_until(lambda: (s := chart_stats(page)) and all(c["points"] > 100 for c in s) and s,
+                       what="data in all four plots")
+    time.sleep(1.0)
+    second = chart_stats(page)
+    for a, b in zip(first, second):
+        assert b["tLast"] > a["tLast"] + 0.5, (a, b)
+        assert b["received"] > a["received"] + 500
+    page.wait_for_selector("#health dd[data-key=rate]")
+    assert "Hz" in page.inner_text("#health dd[data-key=rate]")
+
+    # a refused setpoint: the server's words beside the setpoint form, the field marked
+    page.fill("#sp-theta", "10")
+    page.click("#sp-apply")
+    page.wait_for_selector("#sp-error:not(:empty)")
+    refused = server.rest("PUT", f"/api/experiments/{exp_id}/setpoint", json={"theta": 10}).json()
+    assert page.inner_text("#sp-error") == refused["detail"][0]["msg"]       # "theta = 10.0: outside the …"
+    assert page.get_attribute("#sp-theta", "aria-invalid") == "true"
+
+    # a setpoint change moves θ, and the 3D scene's hub and beam with it
+    scene0 = server.view3d()["nodes"]
+    page.fill("#sp-theta", "0.5")
+    page.fill("#sp-duration", "0.8")
+    page.click("#sp-apply")
+    page.wait_for_selector("#sp-error:empty", state="attached")
+    bent = wait_until(lambda: abs(server.view3d()["nodes"]["/arm/hub/beam"]["tip_drawn"][1]
+                                  - scene0["/arm/hub/beam"]["tip_drawn"][1]) > 0.01,
+                      timeout=3, every=0.05, what="the drawn beam to bend during the move")
+    assert bent
+    theta = wait_until(lambda: (v := chart_stats(page)[0]["last"].get("theta")) is not None and abs(v - 0.5) < 0.02 and v,
+                       timeout=8, what="θ in the plot to reach 0.5 rad")
+    assert abs(theta - 0.5) < 0.02
+    hub = wait_until(lambda: abs(hub_angle(server.view3d()["nodes"]["/arm/hub"]["wxyz"]) - 0.5) < 0.03,
+                     timeout=3, what="the 3D hub at 0.5 rad")
+    assert hub and abs(hub_angle(scene0["/arm/hub"]["wxyz"])) < 0.05
+    dismiss_webgl_notice(page)
+    shot(page, "live-after-setpoint")
+
+    # the gains panel refuses an unstable set with the server's message; the old gains stay
+    page.select_option("#gains-mode", "gains")
+    page.fill("#gains-json", f'{{"K": {THESIS_K}}}')
+    page.click("#gains-apply")
+    page.wait_for_selector("#gains-error:not(:empty)")
+    server_says = server.rest("PUT", f"/api/experiments/{exp_id}/gains", json={"gains": {"K": THESIS_K}}).json()
+    msg = page.inner_text("#gains-error")
+    assert msg == server_says["detail"][0]["msg"]
+    assert "closed loop unstable" in msg and "largest closed-loop eigenvalue magnitude" in msg
+    gains = server.ok("GET", f"/api/experiments/{exp_id}/gains")["gains"]
+    assert abs(gains["K"][0][0] - 39.251) < 0.01                        # still the default design
+    shot(page, "live-gains-refused", full_page=True)
+
+    # E-stop from the keyboard: Esc stops the run (reason estop) and latches
+    page.locator("#sp-theta").focus()
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#exp-state[data-reason=estop]")
+    e = server.ok("GET", f"/api/experiments/{exp_id}")
+    assert (e["state"], e["end_reason"]) == ("stopped", "estop")
+    page.wait_for_selector("#latch:not([hidden])")
+    shot(page, "live-estop", full_page=False)
+    page.click("#latch-reset")
+    page.wait_for_selector("#latch[hidden]", state="attached")
+    assert server.ok("GET", "/api/status")["estop"]["latched"] is False
+
+
+def test_estop_button_is_first_in_tab_order_and_works(server, page):
+    exp = server.ok("POST", "/api/experiments", json={"rig": "flexarm-default", "controller": "pd"})
+    page.goto(server.url("/", OPERATOR))
+    page.wait_for_selector("#exp-state[data-state=running]")
+    page.keyboard.press("Tab")
+    assert page.evaluate("document.activeElement.id") == "estop"
+    page.keyboard.press("Enter")
+    page.wait_for_selector("#exp-state[data-reason=estop]")
+    assert server.ok("GET", f"/api/experiments/{exp['id']}")["end_reason"] == "estop"
+
+
+def test_viewer_token_refusal_is_shown_in_words(server, page):
+    from conftest import VIEWER
+
+    page.goto(server.url("/", VIEWER))
+    page.wait_for_selector("#rig option", state="attached")
+    page.click("#start")
+    page.wait_for_selector("#exp-error:not(:empty)")
+    assert "operator token" in page.inner_text("#exp-error")
