@@ -20,7 +20,9 @@ from functools import lru_cache
 import numpy as np
 
 from analysis.data import Data
-from analysis.predictor import arm_filter_predict, arm_free_run, arm_linear_system, kalman_gain, with_slot
+from analysis.predictor import (
+    Evaluation, arm_filter_predict, arm_free_run, arm_linear_system, kalman_gain, with_slot,
+)
 from plant.effects import Effect, apply_effects
 from plant.effects.base import ArmTruth
 from plant.effects.sensor_delay import delay_rows
@@ -58,30 +60,6 @@ class Nominal:
 
     def truth(self) -> ArmTruth:
         return ArmTruth(nonlinear=self.terms != "linear", foreshortening=self.terms == "consistent")
-
-
-@dataclass(frozen=True, eq=False)
-class Evaluation:
-    """One model run over the record.
-
-    cost : mean squared normalised k-step error over scored samples and channels
-    cost_channels : (n_y,) the same per channel
-    cost_halves : (2,) first and second half of the scored samples
-    residual : (m,) normalised errors, flattened (for least squares)
-    halves_channels : (2, n_y) cost per half and channel
-    pred : (n, n_y) piecewise k-step predictions
-    innov : (n, n_y) one-step innovations
-    """
-
-    cost: float
-    cost_channels: np.ndarray
-    cost_halves: np.ndarray
-    residual: np.ndarray
-    halves_channels: np.ndarray  # (2, n_y): cost per half and channel
-    pred: np.ndarray
-    innov: np.ndarray
-    states: np.ndarray
-    truth: ArmTruth
 
 
 def least_squares_state(plant: ak.ArmPlant, linear: ak.ArmPlant, U: np.ndarray, Y: np.ndarray,
@@ -230,13 +208,7 @@ class ArmFamily:
         arm_filter_predict(plant.params, K, self.initial_state(plant, U), U, self.Y, self.horizon, self.burn,
                            pred, innov, states)
         r = (self.Y[self.burn:] - pred[self.burn:]) / self.data.scale
-        if not np.all(np.isfinite(r)):  # a model that blows up on this record is infinitely wrong
-            r = np.full_like(r, 1e150)
-        r2 = r * r
-        ch = r2.mean(axis=0)
-        k = self.half - self.burn
-        hc = np.vstack([r2[:k].mean(axis=0), r2[k:].mean(axis=0)])
-        return Evaluation(float(ch.mean()), ch, hc.mean(axis=1), r.ravel(), hc, pred, innov, states, truth)
+        return Evaluation.from_errors(r, self.half - self.burn, pred, innov, states, truth)
 
     def free_run(self, ev: Evaluation) -> np.ndarray:
         """Open-loop simulation from the filtered state at the end of the burn-in (drifts: shown, not scored)."""

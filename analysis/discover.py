@@ -123,10 +123,21 @@ def _clip(sig: Signature, v: np.ndarray, ctx: Context) -> np.ndarray:
     return np.clip(v, lo, hi)
 
 
-def screen(engine: Engine, base: list[Effect], sig: Signature, ctx: Context, r0: np.ndarray) -> Fit:
-    """A cheap first estimate of one effect on top of ``base``."""
+def screen(engine: Engine, base: list[Effect], sig: Signature, ctx: Context, r0: np.ndarray,
+           prior: np.ndarray | None = None) -> Fit:
+    """A cheap first estimate of one effect on top of ``base``.
+
+    ``prior``: a non-smooth effect's optimum from an earlier round; then only it
+    and its neighbours on the start grid are tried (the effect's structure
+    does not change with what else is in the model, its best value little).
+    """
     if not sig.smooth:
         grid = [_clip(sig, g, ctx) for g in sig.grid(ctx)]
+        if prior is not None and len(grid) > 3:
+            order = sorted(range(len(grid)), key=lambda i: float(grid[i][0]))
+            j = min(order, key=lambda i: abs(float(grid[i][0]) - float(prior[0])))
+            pos = order.index(j)
+            grid = [np.asarray(prior, float)] + [grid[order[k]] for k in (pos - 1, pos + 1) if 0 <= k < len(order)]
         evs = engine.evaluate_many([_effects(base, sig, g, ctx) for g in grid])
         i = int(np.argmin([e.cost for e in evs]))
         return Fit(sig, grid[i], evs[i].cost, evs[i].cost_halves, evs[i])
@@ -335,6 +346,7 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     prog(0.15, f"screening {len(sigs)} effects")
     first = _screen_round(engine, [], sigs, ctx, base_ev, FULL_FITS_FIRST, 0.15, 0.6)
     alone = {f.sig.id: significant(base_ev, f.evaluation, noise_floor, f.sig.id) for f in first}
+    priors = {f.sig.id: f.vector for f in first if not f.sig.smooth}
 
     selected: list[Fit] = []
     ladder = [("nominal", base_ev)]
@@ -352,7 +364,8 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
         if not remaining or len(selected) >= 4:
             break
         ctx_r = make_context(family, cur, windows_fn)
-        fits = _screen_round(engine, [f.effect for f in selected], remaining, ctx_r, cur, FULL_FITS_LATER, None, None)
+        fits = _screen_round(engine, [f.effect for f in selected], remaining, ctx_r, cur, FULL_FITS_LATER, None, None,
+                             priors)
         trials = {}
         for i, f in enumerate(fits):  # effects that explain the same residual must be re-estimated together
             jt = _joint_trial(engine, selected, f.sig, ctx)
@@ -360,11 +373,14 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
                 fits[i] = jt[0]
                 trials[f.sig.id] = [*jt[1], jt[0]]
         fits.sort(key=lambda f: f.cost)
-        for f in fits[:FULL_FITS_LATER]:
+
+        def trial(f: Fit) -> None:
             joint = _joint_refit(engine, trials.get(f.sig.id, [*selected, f]), ctx)
             ev = engine.evaluate([g.effect for g in joint])
             trials[f.sig.id] = joint
             f.cost, f.halves, f.evaluation = ev.cost, ev.cost_halves, ev
+
+        engine.map(trial, fits[:FULL_FITS_LATER])
         fits.sort(key=lambda f: f.cost)
         best = _pick(fits, cur, noise_floor)
         if best is not None and best.sig.id in trials:
@@ -411,8 +427,9 @@ def _joint_trial(engine, selected: list[Fit], sig: Signature, ctx) -> tuple[Fit,
     return finalize(Fit(sig, v, ev.cost, ev.cost_halves, ev), ctx), sel
 
 
-def _screen_round(engine, base, sigs, ctx, cur, n_full, p0, p1) -> list[Fit]:
-    fits = engine.map(lambda s: finalize(screen(engine, base, s, ctx, cur.residual), ctx), sigs)
+def _screen_round(engine, base, sigs, ctx, cur, n_full, p0, p1, priors=None) -> list[Fit]:
+    priors = priors or {}
+    fits = engine.map(lambda s: finalize(screen(engine, base, s, ctx, cur.residual, priors.get(s.id)), ctx), sigs)
     fits.sort(key=lambda f: f.cost)
     done = [0]
 
@@ -484,8 +501,8 @@ def _joint_refit(engine, selected: list[Fit], ctx) -> list[Fit]:
                 x0 = xr
     span = hi - lo
     x0 = np.minimum(np.maximum(np.clip(x0, lo, hi), lo + 1e-9 * span), hi - 1e-9 * span)
-    sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale=scale, method="trf", max_nfev=6,
-                        xtol=1e-3, ftol=1e-4)
+    sol = least_squares(fun, x0, jac=jac, bounds=(lo, hi), x_scale=scale, method="trf", max_nfev=4,
+                        xtol=1e-3, ftol=1e-3)
     ev = engine.evaluate(effects(sol.x))
     if ev.cost > engine.evaluate(effects(x0)).cost:
         return out

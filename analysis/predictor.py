@@ -20,6 +20,8 @@ n_y) the filter gain (filtered form, x̂(k|k) = x̂(k|k−1) + K(y − ŷ)).
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 from numba import njit
 from scipy.linalg import solve_discrete_are
@@ -27,7 +29,60 @@ from scipy.linalg import solve_discrete_are
 from plant.flexarm import kernel as ak
 from plant.scara.kernel import step as scara_step
 
+# --------------------------------------------------------------------------- results
+
+
+@dataclass(frozen=True, eq=False)
+class Evaluation:
+    """One model run over a record (either rig kind).
+
+    cost : mean squared normalised k-step error over scored samples and channels
+    cost_channels : (n_y,) the same per channel
+    cost_halves : (2,) first and second half of the scored samples
+    residual : (m,) normalised errors, flattened (for least squares)
+    halves_channels : (2, n_y) cost per half and channel
+    pred : (n, n_y) piecewise k-step predictions
+    innov : (n, n_y) one-step innovations (the SCARA: measured − predicted)
+    states : (n, n_x) filtered states (the SCARA: the measured ones)
+    truth : the truth description the model ran with
+    """
+
+    cost: float
+    cost_channels: np.ndarray
+    cost_halves: np.ndarray
+    residual: np.ndarray
+    halves_channels: np.ndarray
+    pred: np.ndarray
+    innov: np.ndarray
+    states: np.ndarray
+    truth: object
+
+    @classmethod
+    def from_errors(cls, r: np.ndarray, half: int, pred, innov, states, truth) -> "Evaluation":
+        """From normalised errors r (m, n_y) of the scored samples; ``half`` splits them in two."""
+        if not np.all(np.isfinite(r)):  # a model that blows up on this record is infinitely wrong
+            r = np.full_like(r, 1e150)
+        r2 = r * r
+        ch = r2.mean(axis=0)
+        hc = np.vstack([r2[:half].mean(axis=0), r2[half:].mean(axis=0)])
+        return cls(float(ch.mean()), ch, hc.mean(axis=1), r.ravel(), hc, pred, innov, states, truth)
+
+
 # --------------------------------------------------------------------------- arm kernels
+
+
+@njit(cache=True, nogil=True, _nrt=False)
+def _correct(P, K, x, yh, Y, s, innov):
+    """Measurement update at row s: innov[s] = y − ŷ(s|s−1), x += K innov[s]."""
+    ny = Y.shape[1]
+    ak.outputs(x, P, yh)
+    for c in range(ny):
+        innov[s, c] = Y[s, c] - yh[c]
+    for i in range(x.shape[0]):
+        acc = 0.0
+        for c in range(ny):
+            acc += K[i, c] * innov[s, c]
+        x[i] += acc
 
 
 @njit(cache=True, nogil=True, _nrt=False)
@@ -35,14 +90,8 @@ def _filter_predict(P, K, x, xp, wk, wk2, yh, yp, U, Y, horizon, burn, pred, inn
     n, ny = Y.shape
     nx = x.shape[0]
     for s in range(n):
-        ak.outputs(x, P, yh)
-        for c in range(ny):
-            innov[s, c] = Y[s, c] - yh[c]
+        _correct(P, K, x, yh, Y, s, innov)
         for i in range(nx):
-            acc = 0.0
-            for c in range(ny):
-                acc += K[i, c] * innov[s, c]
-            x[i] += acc
             xlog[s, i] = x[i]
         if s < burn or (s - burn) % horizon == 0:
             for i in range(nx):
@@ -165,17 +214,8 @@ def arm_filter_block(P, K, x, wk, yh, U, Y, innov):
     command. ``x`` (the filter state) and the scratch ``wk``, ``yh`` persist
     between calls.
     """
-    n, ny = Y.shape
-    nx = x.shape[0]
-    for s in range(n):
-        ak.outputs(x, P, yh)
-        for c in range(ny):
-            innov[s, c] = Y[s, c] - yh[c]
-        for i in range(nx):
-            acc = 0.0
-            for c in range(ny):
-                acc += K[i, c] * innov[s, c]
-            x[i] += acc
+    for s in range(Y.shape[0]):
+        _correct(P, K, x, yh, Y, s, innov)
         ak.advance(x, U[s], P, wk)
 
 

@@ -9,13 +9,11 @@ needed. The torque residual for signatures is the inverse-dynamics residual
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from scipy.signal import savgol_filter
 
 from analysis.data import Data
-from analysis.predictor import scara_predict
+from analysis.predictor import Evaluation, scara_predict
 from plant.effects import Effect, apply_effects
 from plant.effects.base import ScaraTruth
 from plant.effects.sensor_delay import delay_rows
@@ -25,19 +23,6 @@ from plant.scara.dynamics import inverse_dynamics, scara_params
 
 HORIZON_S = 0.2
 BURN_S = 0.05
-
-
-@dataclass(frozen=True, eq=False)
-class Evaluation:
-    cost: float
-    cost_channels: np.ndarray
-    cost_halves: np.ndarray
-    residual: np.ndarray
-    halves_channels: np.ndarray  # (2, n_y): cost per half and channel
-    pred: np.ndarray
-    innov: np.ndarray
-    states: np.ndarray
-    truth: ScaraTruth
 
 
 class ScaraFamily:
@@ -79,11 +64,7 @@ class ScaraFamily:
         pred = np.empty_like(Y)
         scara_predict(params, self.Y0, U, self.data.h, self.nsub, self.horizon, self.burn, pred)
         r = (Y[self.burn:] - pred[self.burn:]) / self.data.scale
-        r2 = r * r
-        ch = r2.mean(axis=0)
-        k = self.half - self.burn
-        hc = np.vstack([r2[:k].mean(axis=0), r2[k:].mean(axis=0)])
-        return Evaluation(float(ch.mean()), ch, hc.mean(axis=1), r.ravel(), hc, pred, Y - pred, Y, truth)
+        return Evaluation.from_errors(r, self.half - self.burn, pred, Y - pred, Y, truth)
 
     def regression(self, ids: list[str]) -> dict[str, np.ndarray]:
         """Linear estimates of effect vectors (see :func:`regression`)."""

@@ -225,7 +225,7 @@ def test_finer_model_frequencies_are_the_exact_hub_free_ones():
 def test_two_effects_under_open_loop_pulses():
     """Regression: strong hidden effects once made the linear structure look better, and with it a
     sensor delay passed for an amplifier lag; the structure must not follow the effects."""
-    out = run(("pair-open",), ARM, _open("pulses", 4), ["hub_coulomb_friction:torque=0.05", "sensor_delay:delay=0.003"],
+    out = run(("pair-open",), ARM, excitation(ARM, "pulses", 12.0, seed=4), ["hub_coulomb_friction:torque=0.05", "sensor_delay:delay=0.003"],
               duration=12.0, seed=4)
     assert set(out["verdict"]) == {"hub_coulomb_friction", "sensor_delay"}
     assert _param(out, "sensor_delay", "delay") == pytest.approx(0.003, rel=0.1)
