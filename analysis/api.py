@@ -121,6 +121,8 @@ class AnalysisResult:
             out["model"]["nominal"] = fam.nominal.describe(self.rig.model.modes)
         out["residuals"] = self.residuals(disc.final)["summary"]
         out["failures"] = {"baseline": self.failures(base), "final": self.failures(disc.final)}
+        if self.extra.get("span"):
+            out["span"] = self.extra["span"]
         out["evaluations"] = disc.evaluations
         out["elapsed_s"] = round(self.elapsed_s, 3)
         return out
@@ -191,6 +193,26 @@ def _param_sigma(f: discover.Fit, ctx) -> dict:
     return out
 
 
+MAX_SECONDS = 60.0  # longer records: the most excited span of this length is analysed
+
+
+def _most_excited(record: Record, rig: Rig) -> tuple[Record, dict | None]:
+    """A record no longer than MAX_SECONDS: the span where the commands vary most (the cost is linear in length)."""
+    n_max = int(round(MAX_SECONDS * rig.sampling.rate))
+    if record.n <= n_max:
+        return record, None
+    U = record.matrix(rig.input_channels)
+    U = (U - U.mean(axis=0)) / np.maximum(U.std(axis=0), 1e-12)
+    power = np.cumsum(np.concatenate([[0.0], (np.diff(U, axis=0) ** 2).sum(axis=1)]))
+    step = max(1, n_max // 10)
+    starts = np.arange(0, record.n - n_max + 1, step)
+    best = int(starts[np.argmax(power[starts + n_max - 1] - power[starts])])
+    span = record.slice(best, best + n_max)
+    return span, {"from_s": float(span.t[0]), "to_s": float(span.t[-1]),
+                  "reason": f"the record is {record.duration:.0f} s long; the {MAX_SECONDS:g} s where the commands "
+                            "vary most are analysed"}
+
+
 STRUCTURES = ("consistent", "linear", "softening")
 SWITCH_RATIO = 0.5  # another structure must halve the error to replace the physics default
 
@@ -238,6 +260,7 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     progress = progress or (lambda f, m: None)
     t0 = time.perf_counter()
     progress(0.0, "checking the record")
+    record, span = _most_excited(record, rig)
     data = prepare(rig, record)
     if isinstance(rig, FlexArmRig):
         family, structure = _choose_structure(rig, data, progress)
@@ -262,12 +285,14 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     finally:
         engine.close()
     progress(1.0, "done")
-    return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx)
+    return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx,
+                          {"span": span} if span else {})
 
 
 def analyze_context(rig: Rig, record: Record) -> AnalysisResult:
     """The nominal model on a record, without the search: enough for the effect switches."""
     t0 = time.perf_counter()
+    record, _ = _most_excited(record, rig)
     data = prepare(rig, record)
     if isinstance(rig, FlexArmRig):
         family, structure = _choose_structure(rig, data, lambda f, m: None)

@@ -128,3 +128,15 @@ def test_modeshapes_cli(capsys):
     assert row["theory_error_percent"][1] == pytest.approx(100 * (row["measured_mean"][1] - row["theory"][1])
                                                            / row["theory"][1])
     assert main(["modeshapes", "--table", "B99"]) == 2
+
+
+def test_long_records_are_analysed_on_their_most_excited_minute():
+    from analysis.api import MAX_SECONDS, _most_excited
+
+    quiet = simulate(ARM, np.zeros(70_000), 70.0, noise=True, seed=1)
+    u = quiet["torque"].copy()
+    u[40_000:52_000] = excitation(ARM, "pulses", 12.0)
+    rec = type(quiet)(quiet.t, {**quiet.columns, "torque": u}, {})
+    span, note = _most_excited(rec, ARM)
+    assert span.duration == pytest.approx(MAX_SECONDS, abs=0.01)
+    assert span.t[0] <= 40.0 and span.t[-1] >= 51.99 and "most" in note["reason"]
