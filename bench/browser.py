@@ -13,7 +13,8 @@ Measured over ``--seconds`` (30) after a 3 s warm-up:
   (Chrome DevTools Protocol ``Performance.getMetrics`` ``TaskDuration`` delta / wall time; the
   3D view's frame is same-origin, so its work is on the same thread and counted)
 * ``long_tasks`` / ``long_task_ms``: tasks over 50 ms (``PerformanceObserver``, type longtask)
-* ``samples_per_s``: telemetry samples that reached each plot per second (1000 = nothing lost)
+* ``samples_per_s``: telemetry samples that reached each plot per second (1000 = keeping up; more
+  while a backlog from the page's start drains)
 
 Goal (issue 7): fps ≥ 50, main_thread_busy ≤ 0.30. One JSON object on stdout.
 

@@ -132,7 +132,7 @@ export class StripChart extends Plot {
   constructor(parent, spec) {
     super(parent, spec);
     this.windowS = spec.windowS ?? 10;
-    this.nb = spec.buckets ?? 700;                  // about the plot's width in pixels (2 points each)
+    this.nb = spec.buckets ?? 400;                  // 2 points each: about one per pixel of the plot
     this.dt = this.windowS / this.nb;
     const ns = spec.series.length;
     const ring = () => new Float64Array(this.nb + 1);

@@ -20,9 +20,9 @@ export class View3D {
     this._lastFollow = 0;
     this._pending = null;
     const sliderId = `exag-${Math.random().toString(36).slice(2, 8)}`;
-    this.slider = h('input', { id: sliderId, type: 'range', min: 1, max: 50, step: 1, value: 5,
+    this.slider = h('input', { id: sliderId, type: 'range', min: 1, max: 50, step: 1, value: 10,
       'aria-describedby': `${sliderId}-v` });
-    this.value = h('output', { id: `${sliderId}-v`, for: sliderId }, '× 5');
+    this.value = h('output', { id: `${sliderId}-v`, for: sliderId }, '× 10');
     this.err = h('p', { class: 'error-text', role: 'alert' });
     this.sources = h('p', { class: 'view3d-sources', 'aria-live': 'polite' }, 'connecting to the 3D view …');
     const detailId = `${sliderId}-detail`;

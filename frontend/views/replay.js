@@ -38,6 +38,7 @@ class ReplayPage {
     this.slider = h('input', { id: 'timeline', type: 'range', min: 0, max: 1, step: 0.01, value: 0, 'aria-describedby': 'position' });
     this.pos = h('output', { id: 'position', class: 'position', for: 'timeline', 'aria-live': 'off' }, '0.00 s');
     this.state = h('p', { id: 'replay-state', role: 'status', 'aria-live': 'polite', class: 'muted' }, 'connecting …');
+    this.lastEvent = h('p', { id: 'replay-event', class: 'muted', 'aria-live': 'polite' });
     this.dl = h('div');
     this.main = h('div');
     this.chartsBox = h('section', { class: 'panel charts-panel', 'aria-label': 'replayed plots' });
@@ -48,7 +49,7 @@ class ReplayPage {
           this.playBtn,
           h('label', { for: 'speed' }, 'Speed'), this.speedSel,
           h('label', { for: 'timeline' }, 'Position'), this.slider, this.pos),
-        this.state, this.err,
+        this.state, this.lastEvent, this.err,
         h('h3', {}, 'Download'), this.dl),
       this.main, this.chartsBox);
     this.view3d = new View3D(this.main, ctx, { caption: '3D view (translucent: the model)' });
@@ -100,7 +101,7 @@ class ReplayPage {
         this.showPosition(m.position, m.speed, m.paused);
         this.view3d.follow(this.id, m.position, m.speed, m.paused, true);
       },
-      event: (m) => { this.state.textContent = `t = ${m.t.toFixed(2)} s: ${m.kind} ${JSON.stringify(m.payload ?? {})}`; },
+      event: (m) => { this.lastEvent.textContent = `at t = ${m.t.toFixed(2)} s: ${m.kind} ${JSON.stringify(m.payload ?? {})}`; },
       end: () => {
         this.ended = true;
         this.state.textContent = 'Replay finished. Press Play to start again.';
@@ -134,6 +135,7 @@ class ReplayPage {
       this.slider.value = String(position);
       this.pos.textContent = this.fmtPos(position);
     }
+    if (!this.ended) this.state.textContent = this.paused ? 'paused' : `replaying at ${this.speed}×`;
     this.playBtn.textContent = this.paused ? 'Play' : 'Pause';
     this.playBtn.setAttribute('aria-pressed', String(this.paused));
   }

@@ -24,6 +24,7 @@ def hub_angle(wxyz) -> float:
 def test_live_run_setpoint_gains_estop(server, page):
     page.goto(server.url("/", OPERATOR))
     page.wait_for_selector("#rig option", state="attached")
+    page.select_option(".view3d select", "1")  # full 3D detail for the screenshots (software WebGL defaults to half)
     assert "token=" not in page.url            # the token left the address bar; the tab keeps it
     assert page.input_value("#rig") == "flexarm-default"
     page.select_option("#controller", "lqr")
@@ -63,6 +64,8 @@ def test_live_run_setpoint_gains_estop(server, page):
                                   - scene0["/arm/hub/beam"]["tip_drawn"][1]) > 0.01,
                       timeout=3, every=0.05, what="the drawn beam to bend during the move")
     assert bent
+    dismiss_webgl_notice(page)
+    shot(page, "live-moving", full_page=False)
     theta = wait_until(lambda: (v := chart_stats(page)[0]["last"].get("theta")) is not None and abs(v - 0.5) < 0.02 and v,
                        timeout=8, what="θ in the plot to reach 0.5 rad")
     assert abs(theta - 0.5) < 0.02
@@ -117,3 +120,14 @@ def test_viewer_token_refusal_is_shown_in_words(server, page):
     page.click("#start")
     page.wait_for_selector("#exp-error:not(:empty)")
     assert "operator token" in page.inner_text("#exp-error")
+
+
+def test_esc_inside_the_3d_view_stops_the_run(server, page):
+    exp = server.ok("POST", "/api/experiments", json={"rig": "flexarm-default", "controller": "pd"})
+    page.goto(server.url("/", OPERATOR))
+    page.wait_for_selector("#exp-state[data-state=running]")
+    page.frame_locator("iframe.view3d-frame").locator("canvas[data-engine]").first.click()   # focus into viser
+    assert page.evaluate("document.activeElement.tagName") == "IFRAME"
+    page.keyboard.press("Escape")
+    page.wait_for_selector("#exp-state[data-reason=estop]")
+    assert server.ok("GET", f"/api/experiments/{exp['id']}")["end_reason"] == "estop"

@@ -35,13 +35,13 @@ def test_replay_and_download(server, page, recorded):
     assert "lqr" in row.inner_text() and "stopped" in row.inner_text()
     row.get_by_role("link", name="Replay").click()
     page.wait_for_url(f"**/#/replay/{sid}")
-    page.select_option("#speed", "0.5")          # the run is 3.6 s long: half speed leaves time to look
+    page.select_option("#speed", "0.25")         # the run is 3.6 s long: quarter speed leaves time to look
 
     # it plays: the plots fill and the position moves on
-    s1 = wait_until(lambda: (s := replay_state(page))["received"] > 200 and s, what="replayed samples in the plots")
+    s1 = wait_until(lambda: (s := replay_state(page))["received"] > 100 and s, what="replayed samples in the plots")
     time.sleep(0.6)
     s2 = replay_state(page)
-    assert s2["pos"] > s1["pos"] + 0.15 and s2["received"] > s1["received"]      # 0.6 s at 0.5×
+    assert s2["pos"] > s1["pos"] + 0.07 and s2["received"] > s1["received"]      # 0.6 s at 0.25×
 
     # the 3D view follows the replay and shows the model's ghost (the recorded estimator state)
     snap = wait_until(lambda: (v := server.view3d())["follow"] and v["follow"]["session"] == sid and v,
@@ -62,7 +62,7 @@ def test_replay_and_download(server, page, recorded):
                               s.value = '1.0'; s.dispatchEvent(new Event('input')); s.dispatchEvent(new Event('change')); }""")
     wait_until(lambda: abs(replay_state(page)["pos"] - 1.0) < 0.05, what="the position at 1.0 s after the seek")
     page.click("#play")
-    wait_until(lambda: (s := replay_state(page))["received"] > 100 and not s["paused"] and s["pos"] > 1.2,
+    wait_until(lambda: (s := replay_state(page))["received"] > 50 and not s["paused"] and s["pos"] > 1.1,
                what="replay resumed after the seek")
     dismiss_webgl_notice(page)
     shot(page, "replay")

@@ -1,39 +1,4 @@
-"""The 3D view: a viser scene of the flexible arm and the SCARA, published from its own thread.
-
-viser has no authentication, so its server binds to loopback only, on
-``settings.viser_port`` or the next free port (:attr:`View3D.port` is the port
-actually bound); browsers reach it through the lab server (``/viser/``, the
-token-checking relay of :mod:`server.routes.viser`). The scene is shared by
-every viewer.
-
-Scene tree (paths follow the kinematic tree; ``…/model`` is the translucent
-model ghost drawn over the measured pose during replay and analysis)::
-
-    /arm                         base of the flexible arm (world)
-    /arm/hub                     rotates by θ about z
-    /arm/hub/beam                the beam, bent as u(x) = Σ φᵢ(x) qᵢ × exaggeration
-    /arm/hub/beam/gauge1 … k     the strain gauges on the bent beam
-    /arm/hub/beam/tip            the tip mass
-    /arm/setpoint                a ray at the hub-angle setpoint
-    /arm/model, /arm/model/beam, /arm/model/beam/tip    the ghost
-    /scara                       base of the SCARA (link plane, d₁ = 0)
-    /scara/link1                 rotates by θ₁
-    /scara/link1/link2           at a₁, rotates by θ₂
-    /scara/link1/link2/quill     at a₂, the quill at height d₃
-    /scara/model/link1/link2/quill                      the ghost
-
-Where a pose comes from, per rig kind, newest first: a replay page that
-follows a session (:meth:`View3D.follow`, held while its socket is open), else
-the newest live experiment of that kind (a tick consumer keeps its last row;
-the loop is never touched), else the rest pose. The publisher thread draws at
-``rate_hz`` (30 Hz) and sends nothing when nothing moved by more than ``MOVE_TOL``
-(1 mrad, 1 mm of drawn tip deflection): viser's client renders on demand, so a
-still scene costs the browser nothing.
-
-Symbols: θ hub angle (rad), q modal coordinates (m), φᵢ(x) the model's
-mass-normalised mode shapes (``plant.flexarm.model.arm_model``), SCARA
-q = [θ₁, θ₂, d₃] (rad, rad, m).
-"""
+"""The viser scene and its publisher thread (see :mod:`server.view3d`)."""
 
 from __future__ import annotations
 
@@ -43,163 +8,19 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from drivers import telemetry
+from server.view3d.drawing import ArmDrawing, ScaraDrawing, yaw
+from server.view3d.sources import GHOST_LABEL, POSE, Feed, Source, Track, load_track
 
 log = logging.getLogger(__name__)
 
 ARM_ORIGIN = np.array([0.0, 0.0, 0.35])      # hub centre, m (world)
 SCARA_ORIGIN = np.array([2.2, 0.0, 0.6])     # joint 1 in the link plane, m (world)
-BEAM_STATIONS = 41
-BEAM_DRAWN_THICKNESS = 0.008                 # m: the real 3 mm would be invisible
-FOLLOW_RATE_HZ = 200.0                       # a followed session is kept at this rate
 MOVE_TOL = 1e-3                              # rad or m (drawn): smaller changes are not sent (sensor noise);
                                              # a still arm costs the browsers nothing
-
-
-def yaw(angle: float) -> np.ndarray:
-    """Quaternion (w, x, y, z) of a rotation by ``angle`` (rad) about z."""
-    return np.array([math.cos(angle / 2), 0.0, 0.0, math.sin(angle / 2)])
-
-
-def _rz(angle: float) -> np.ndarray:
-    c, s = math.cos(angle), math.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-class ArmDrawing:
-    """Geometry of one flexible-arm rig for drawing: the mode shapes at the beam stations.
-
-    ``pose(theta, q, exaggeration)`` → hub orientation, beam vertices (V, 3) in the
-    hub frame, gauge and tip positions; the deflection is u(x) = φ(x)ᵀq
-    (``plant.flexarm.strain.deflection``), scaled by ``exaggeration``.
-    """
-
-    def __init__(self, rig: Any):
-        from plant.flexarm.model import arm_model
-
-        m = arm_model(rig)
-        self.rig_name, self.n_modes = rig.name, m.n_modes
-        self.length, self.width = m.length, rig.arm.width
-        self.x = np.linspace(0.0, m.length, BEAM_STATIONS)
-        self.gauges = np.asarray(m.gauge_positions, dtype=float)
-        pts = np.concatenate([self.x, self.gauges])
-        self.phi = m.modes.shape(pts)                    # (N, p + k), 1
-        self.dphi = m.modes.shape(pts, 1)                # slopes, 1/m
-        self.faces = _beam_faces(BEAM_STATIONS)
-
-    def pose(self, theta: float, q: np.ndarray, exaggeration: float) -> dict[str, Any]:
-        q = np.asarray(q, dtype=float)[: self.n_modes]
-        q = np.where(np.isfinite(q), q, 0.0)
-        u = exaggeration * (q @ self.phi)                # (p + k,) m
-        slope = exaggeration * (q @ self.dphi)
-        n = BEAM_STATIONS
-        ub, sb = u[:n], slope[:n]
-        # cross-section: thickness along the beam's normal in the x-y plane, width along z
-        nx, ny = -np.sin(np.arctan(sb)), np.cos(np.arctan(sb))
-        h, w = BEAM_DRAWN_THICKNESS / 2, self.width / 2
-        verts = np.empty((n, 4, 3), dtype=np.float32)
-        for j, (a, b) in enumerate(((-h, -w), (h, -w), (h, w), (-h, w))):
-            verts[:, j, 0] = self.x + a * nx
-            verts[:, j, 1] = ub + a * ny
-            verts[:, j, 2] = b
-        gauges = [(float(x), float(y), 0.0) for x, y in zip(self.gauges, u[n:])]
-        gauge_yaw = [float(math.atan(s)) for s in slope[n:]]
-        return {"hub": yaw(float(theta)), "vertices": verts.reshape(-1, 3), "gauges": gauges,
-                "gauge_yaw": gauge_yaw, "tip": (float(self.x[-1]), float(ub[-1]), 0.0),
-                "tip_deflection": float(ub[-1] / exaggeration) if exaggeration else 0.0}
-
-
-def _beam_faces(n: int) -> np.ndarray:
-    """Triangles of a box beam with 4 vertices per station (``ArmDrawing.pose``)."""
-    faces = []
-    for i in range(n - 1):
-        for j in range(4):
-            a, b = 4 * i + j, 4 * i + (j + 1) % 4
-            c, d = a + 4, b + 4
-            faces += [(a, b, d), (a, d, c)]
-    faces += [(0, 2, 1), (0, 3, 2)]
-    e = 4 * (n - 1)
-    faces += [(e, e + 1, e + 2), (e, e + 2, e + 3)]
-    return np.asarray(faces, dtype=np.uint32)
-
-
-class ScaraDrawing:
-    """A thin adapter from ``plant.scara.kinematics.frames`` to the scene's link frames."""
-
-    def __init__(self, rig: Any):
-        self.rig = rig
-        self.rig_name = rig.name
-        self.a1, self.a2, self.stroke = rig.link1.length, rig.link2.length, rig.link3.stroke
-
-    def pose(self, q: np.ndarray) -> dict[str, Any]:
-        from plant.scara.kinematics import frames
-
-        q = np.where(np.isfinite(q), q, 0.0)
-        f = frames(self.rig, q)
-        t1, t12 = float(q[0]), float(q[0] + q[1])
-        p2 = _rz(-t1) @ (f["p_joint2"] - f["p_base"])             # link 2's origin in link 1's frame
-        p3 = _rz(-t12) @ (f["p_joint3"] - f["p_joint2"])          # the quill axis in link 2's frame
-        zq = 0.5 * (f["p_quill_top"][2] + f["p_quill_bottom"][2])
-        return {"link1": yaw(t1), "link2_position": p2, "link2": yaw(float(q[1])),
-                "quill_position": np.array([p3[0], p3[1], zq]), "tool": f["p_tool"]}
-
-
-class _Feed:
-    """Tick consumer of one live experiment: keeps the newest row (for the publisher thread)."""
-
-    def __init__(self, exp: Any):
-        self.exp_id, self.kind, self.rig = exp.id, exp.kind, exp.rig
-        self.index = telemetry.index(exp.kind)
-        self.last: np.ndarray | None = None
-        self.ended = False
-        self.started = time.monotonic()
-
-    def on_rows(self, rows: np.ndarray, first_seq: int, dropped: int) -> None:
-        if len(rows):
-            self.last = rows[-1].copy()
-
-    def on_event(self, t: float | None, kind: str, payload: Any) -> None:
-        pass
-
-    def on_end(self, reason: str, detail: str) -> None:
-        self.ended = True
-
-
-class _Track:
-    """Time series of a pose, sampled at a time (a followed session, or a ghost)."""
-
-    def __init__(self, t: np.ndarray, states: np.ndarray):
-        self.t, self.states = np.asarray(t, float), np.asarray(states, float)
-
-    def at(self, t: float) -> np.ndarray:
-        i = int(np.clip(np.searchsorted(self.t, t), 1, len(self.t) - 1)) if len(self.t) > 1 else 0
-        if len(self.t) < 2:
-            return self.states[0]
-        t0, t1 = self.t[i - 1], self.t[i]
-        a = 0.0 if t1 <= t0 else min(1.0, max(0.0, (t - t0) / (t1 - t0)))
-        return (1 - a) * self.states[i - 1] + a * self.states[i]
-
-
-POSE = {"flexible_arm": ("theta", "q1", "q2"), "scara": ("theta1", "theta2", "d3")}
-GHOST = {"flexible_arm": ("theta_hat", "q1_hat", "q2_hat"), "scara": ("sp_theta1", "sp_theta2", "sp_d3")}
-GHOST_LABEL = {"flexible_arm": "model (estimator x̂)", "scara": "reference"}
-
-
-@dataclass(frozen=True)
-class Source:
-    """Where one rig kind's pose comes from this frame."""
-
-    label: str                      # e.g. "live experiment 3f2a…"
-    pose: np.ndarray                # arm [θ, q₁, q₂]; SCARA [θ₁, θ₂, d₃]
-    rig: Any = None
-    ghost: np.ndarray | None = None
-    ghost_label: str = ""
-    setpoint: float | None = None   # arm hub-angle setpoint, rad
 
 
 class View3D:
@@ -217,12 +38,12 @@ class View3D:
             raise ValueError(f"rate_hz = {rate_hz}: must be in [1, 60]")
         self.rigs, self.rate_hz = rigs, rate_hz
         self.requested_port = port
-        self.exaggeration = 5.0
+        self.exaggeration = 10.0
         self._lock = threading.Lock()
-        self._feeds: list[_Feed] = []
+        self._feeds: list[Feed] = []
         self._follow: dict[str, Any] | None = None
         self._sessions: dict[str, dict[str, Any]] = {}
-        self._ghosts: dict[tuple[str, str], tuple[_Track, str]] = {}
+        self._ghosts: dict[tuple[str, str], tuple[Track, str]] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.frames = 0
@@ -248,8 +69,9 @@ class View3D:
         self.server.gui.configure_theme(show_logo=False, show_share_button=False)
         self._status = self.server.gui.add_markdown("armlab 3D view")
         self.server.gui.main_panel.minimize()
-        self.server.initial_camera.position = (1.1, -2.0, 1.55)
-        self.server.initial_camera.look_at = (1.1, 0.15, 0.45)
+        self.server.initial_camera.fov = math.radians(35.0)     # viser's 75° distorts a wide frame
+        self.server.initial_camera.position = (1.1, -2.9, 2.0)
+        self.server.initial_camera.look_at = (1.1, 0.25, 0.45)
         self._build()
         self._thread = threading.Thread(target=self._run, name="view3d-publisher", daemon=True)
         self._thread.start()
@@ -275,61 +97,25 @@ class View3D:
             self.server = None
 
     # ---- inputs
-    def consumer(self, exp: Any) -> _Feed | None:
+    def consumer(self, exp: Any) -> Feed | None:
         """Tick-consumer factory for ``ExperimentManager.consumer_factories``."""
         if exp.kind not in POSE:
             return None
-        feed = _Feed(exp)
+        feed = Feed(exp)
         with self._lock:
             self._feeds = [f for f in self._feeds if not f.ended or f.kind != exp.kind][-8:] + [feed]
         return feed
 
     def load_session(self, store: Any, session_id: str) -> dict[str, Any]:
-        """Read a session's pose (and ghost) columns at ≤ 200 Hz, once; blocking (call in a thread)."""
+        """A session's poses, read once (:func:`~server.view3d.sources.load_track`); blocking."""
         with self._lock:
             if session_id in self._sessions:
                 return self._sessions[session_id]
-        info = store.get_session(session_id)
-        kind = info.get("rig_kind")
-        if kind not in POSE:
-            raise ValueError(f"session {session_id}: a {kind!r} session has no 3D pose")
-        names, data = store.read_samples(session_id)
-        if not len(data):
-            raise ValueError(f"session {session_id}: has no samples")
-        step = max(1, int(round((info.get("rate_hz") or 1000.0) / FOLLOW_RATE_HZ)))
-        data = data[::step]
-        col = {n: i for i, n in enumerate(names)}
-        missing = [c for c in POSE[kind] if c not in col]
-        if kind == "flexible_arm" and missing:
-            data, missing = self._arm_q_from_strain(info, data, col, missing)
-        if missing:
-            raise ValueError(f"session {session_id}: no {', '.join(missing)} column to draw")
-        t = data[:, col["t"]]
-        pose = _Track(t, data[:, [col[c] for c in POSE[kind]]])
-        ghost = None
-        if all(c in col for c in GHOST[kind]):
-            g = data[:, [col[c] for c in GHOST[kind]]]
-            if np.isfinite(g).all():
-                ghost = _Track(t, g)
-        entry = {"kind": kind, "rig": info.get("rig"), "pose": pose, "ghost": ghost,
-                 "t_first": float(t[0]), "t_last": float(t[-1])}
+        entry = load_track(store, session_id)
         with self._lock:
             self._sessions = {k: v for k, v in list(self._sessions.items())[-1:]}
             self._sessions[session_id] = entry
         return entry
-
-    def _arm_q_from_strain(self, info, data, col, missing):
-        """An imported record has strains but no q: q̂ = C_ε⁺ε from its rig file (physics-notes §4)."""
-        if missing != ["q1", "q2"] or not all(f"eps{k}" in col for k in (1, 2, 3)) or not info.get("rig_toml"):
-            return data, missing
-        from plant.flexarm.model import arm_model
-        from plant.flexarm.strain import q_from_strain, strain_inverse
-        from plant.rig import loads_rig
-
-        m = arm_model(loads_rig(info["rig_toml"]))
-        q = q_from_strain(data[:, [col["eps1"], col["eps2"], col["eps3"]]], strain_inverse(m.C_eps))
-        col.update(q1=data.shape[1], q2=data.shape[1] + 1)
-        return np.column_stack([data, q[:, :2]]), []
 
     def follow(self, session_id: str, kind: str, position: float, speed: float = 1.0, paused: bool = False,
                owner: Any = None) -> None:
@@ -370,7 +156,7 @@ class View3D:
         if s.shape[1] < (3 if kind == "scara" else 2) or (len(t) > 1 and np.any(np.diff(t) <= 0)):
             raise ValueError(f"states {s.shape}, t ({len(t)},): need (n, {need}) states on increasing t")
         with self._lock:
-            self._ghosts[(kind, session)] = (_Track(t, s), label)
+            self._ghosts[(kind, session)] = (Track(t, s), label)
 
     def set_exaggeration(self, factor: float) -> None:
         if not (math.isfinite(factor) and 1.0 <= factor <= 200.0):
@@ -388,8 +174,9 @@ class View3D:
 
     def _build(self) -> None:
         self.server.scene.configure_default_lights(cast_shadow=False)
-        self.server.scene.add_grid("/ground", width=6.0, height=4.0, position=(1.2, 0.0, 0.0), cell_size=0.1,
-                                   section_size=0.5, shadow_opacity=0.0)
+        self.server.scene.add_grid("/ground", width=4.6, height=2.8, position=(1.1, 0.0, 0.0), cell_size=0.1,
+                                   section_size=0.5, shadow_opacity=0.0, cell_color=(225, 228, 232),
+                                   section_color=(180, 186, 194))
         if self._arm is not None:
             self._build_arm()
         if self._scara is not None:
@@ -468,7 +255,7 @@ class View3D:
                 ghost, glabel = self._ghosts.get((entry["kind"], fol["session"]),
                                                  (entry["ghost"], GHOST_LABEL[entry["kind"]]))
                 out[entry["kind"]] = Source(f"replay of session {fol['session'][:8]} at t = {pos:.2f} s",
-                                            entry["pose"].at(pos), self.rigs.get(entry["rig"]),
+                                            entry["pose"].at(pos), entry["rig_obj"] or self.rigs.get(entry["rig"]),
                                             None if ghost is None else ghost.at(pos), glabel)
         for f in reversed(feeds):
             if f.kind in out or f.last is None:
@@ -553,8 +340,9 @@ class View3D:
 
     def _rebuild_arm(self, rig: Any) -> None:
         """Another arm rig (another beam, other gauges): draw its nodes afresh."""
-        for path in [p for p in self.nodes if p == "/arm" or p.startswith("/arm/")]:
-            self.nodes.pop(path).remove()
+        for path in [p for p in self.nodes if p.startswith("/arm/")]:
+            del self.nodes[path]                # removed with their parent
+        self.nodes.pop("/arm").remove()
         self._arm = ArmDrawing(rig)
         self._last.pop("arm", None)
         self._build_arm()
