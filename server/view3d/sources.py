@@ -80,12 +80,18 @@ def load_track(store: Any, session_id: str) -> dict[str, Any]:
     kind = info.get("rig_kind")
     if kind not in POSE:
         raise ValueError(f"session {session_id}: a {kind!r} session has no 3D pose")
-    names, data = store.read_samples(session_id)
-    if not len(data):
-        raise ValueError(f"session {session_id}: has no samples")
+    names = list(info.get("channels") or store.channels(session_id))
+    want = [c for c in dict.fromkeys(("t",) + POSE[kind] + GHOST[kind] + ("eps1", "eps2", "eps3")) if c in names]
+    idx = [names.index(c) for c in want]
     step = max(1, int(round((info.get("rate_hz") or 1000.0) / FOLLOW_RATE_HZ)))
-    data = data[::step]
-    col = {n: i for i, n in enumerate(names)}
+    parts, seen = [], 0
+    for block in store.iter_chunks(session_id):          # chunk by chunk: a long session is never all in memory
+        parts.append(block[(-seen) % step::step][:, idx])
+        seen += len(block)
+    if not parts:
+        raise ValueError(f"session {session_id}: has no samples")
+    data = np.concatenate(parts)
+    col = {n: i for i, n in enumerate(want)}
     rig = None
     if info.get("rig_toml"):
         from plant.rig import loads_rig

@@ -113,7 +113,7 @@ def test_compare_two_sessions(server, page, recorded):
     shot(page, "compare")
 
 
-def test_import_reports_the_line_and_shows_progress(server, page, tmp_path):
+def test_a_bad_import_is_reported_by_line_and_column(server, page, tmp_path):
     bad = tmp_path / "run.csv"
     bad.write_text("t,torque,theta,theta_dot,eps1,eps2,eps3\n0,0,0,0,0,0,0\n0.001,0,nan,0,0,0,0\n")
     page.goto(server.url("/#/sessions", OPERATOR))

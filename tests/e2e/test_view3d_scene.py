@@ -58,7 +58,7 @@ class FakeExp:
 
 
 class FakeStore:
-    """get_session / read_samples of one recorded arm session (2 s at 1 kHz)."""
+    """get_session / iter_chunks of one recorded arm session (2 s at 1 kHz)."""
 
     def __init__(self):
         names = telemetry.names("flexible_arm")
@@ -74,10 +74,12 @@ class FakeStore:
     def get_session(self, sid):
         from plant.rig import dumps_rig
 
-        return {"id": sid, "rig": ARM.name, "rig_kind": "flexible_arm", "rate_hz": 1000.0, "rig_toml": dumps_rig(ARM)}
+        return {"id": sid, "rig": ARM.name, "rig_kind": "flexible_arm", "rate_hz": 1000.0, "rig_toml": dumps_rig(ARM),
+                "channels": self.names}
 
-    def read_samples(self, sid):
-        return self.names, self.data
+    def iter_chunks(self, sid):
+        for i in range(0, len(self.data), 700):
+            yield self.data[i:i + 700]
 
 
 @pytest.fixture
@@ -131,7 +133,8 @@ def test_live_feed_moves_the_scene_and_noise_does_not(view):
 def test_follow_draws_the_session_with_its_ghost_and_ends_with_its_owner(view):
     view.consumer(FakeExp(ARM))
     entry = view.load_session(FakeStore(), "s1")
-    assert entry["ghost"] is not None and entry["t_last"] == pytest.approx(1.995)
+    assert entry["ghost"] is not None and entry["t_last"] == pytest.approx(1.995)     # every 5th sample, across chunks
+    assert np.diff(entry["pose"].t) == pytest.approx(0.005)
     me, other = object(), object()
     view.follow("s1", "flexible_arm", 1.0, speed=1.0, paused=True, owner=me)
     view.publish()
@@ -174,3 +177,17 @@ def test_a_busy_port_moves_viser_to_the_next():
             assert v.port != busy and v.port > busy
         finally:
             v.close()
+
+
+def test_an_imported_arm_record_is_drawn_from_its_strains(view):
+    from plant.flexarm.model import arm_model
+
+    store = FakeStore()
+    keep = ["t", "torque", "theta", "theta_dot", "eps1", "eps2", "eps3"]            # a measurement file's columns
+    cols = [store.names.index(c) for c in keep]
+    q = np.array([0.003, -0.0005])
+    store.data[:, store.names.index("eps1"):store.names.index("eps3") + 1] = arm_model(ARM).C_eps @ q
+    store.names, store.data = keep, store.data[:, cols]
+    entry = view.load_session(store, "imported")
+    assert entry["ghost"] is None                                        # no estimate recorded, no ghost
+    assert entry["pose"].at(1.0)[1:] == pytest.approx(q, rel=1e-9)      # q̂ = C_ε⁺ε
