@@ -18,12 +18,12 @@ from pathlib import Path
 
 import pytest
 
+from e2ehelp import ARTIFACTS, OPERATOR, VIEWER  # noqa: F401 (tests import them from e2ehelp)
+
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync"]
 REPO = Path(__file__).resolve().parents[2]
-ARTIFACTS = REPO / "artifacts" / "e2e"
-OPERATOR, VIEWER = "operator-token-e2e", "viewer-token-e2e"
 
 
 def _unavailable(msg: str) -> None:
@@ -168,34 +168,3 @@ def pytest_runtest_makereport(item, call):
     outcome = yield
     rep = outcome.get_result()
     setattr(item, f"rep_{rep.when}", rep)
-
-
-def shot(page, name: str, full_page: bool = True) -> Path:
-    """Save a screenshot under artifacts/e2e/ (the viser notice about software WebGL is closed first)."""
-    path = ARTIFACTS / f"{name}.png"
-    page.screenshot(path=str(path), full_page=full_page)
-    return path
-
-
-def dismiss_webgl_notice(page) -> None:
-    """Headless Chromium renders WebGL in software; viser says so in a notice over the scene."""
-    frame = page.frame_locator("iframe.view3d-frame")
-    try:
-        frame.locator(".mantine-Notification-closeButton, button[aria-label='Close']").first.click(timeout=3000)
-    except Exception:
-        pass
-
-
-def chart_stats(page) -> list[dict]:
-    return json.loads(page.evaluate("JSON.stringify(window.armlab.live.charts.stats())"))
-
-
-def wait_until(fn, timeout: float = 10.0, every: float = 0.1, what: str = "condition"):
-    deadline = time.monotonic() + timeout
-    last = None
-    while time.monotonic() < deadline:
-        last = fn()
-        if last:
-            return last
-        time.sleep(every)
-    raise AssertionError(f"timed out after {timeout} s waiting for {what} (last: {last!r})")

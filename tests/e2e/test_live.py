@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from conftest import OPERATOR, chart_stats, dismiss_webgl_notice, shot, wait_until
+from e2ehelp import OPERATOR, chart_stats, dismiss_webgl_notice, shot, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -113,7 +113,7 @@ def test_estop_button_is_first_in_tab_order_and_works(server, page):
 
 
 def test_viewer_token_refusal_is_shown_in_words(server, page):
-    from conftest import VIEWER
+    from e2ehelp import VIEWER
 
     page.goto(server.url("/", VIEWER))
     page.wait_for_selector("#rig option", state="attached")

@@ -9,7 +9,7 @@ import time
 
 import pytest
 
-from conftest import OPERATOR, dismiss_webgl_notice, shot, wait_until
+from e2ehelp import OPERATOR, dismiss_webgl_notice, shot, wait_until
 
 pytestmark = pytest.mark.browser
 

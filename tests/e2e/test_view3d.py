@@ -9,7 +9,7 @@ import math
 
 import pytest
 
-from conftest import OPERATOR, VIEWER, dismiss_webgl_notice, shot, wait_until
+from e2ehelp import OPERATOR, VIEWER, dismiss_webgl_notice, shot, wait_until
 
 pytestmark = pytest.mark.browser
 
