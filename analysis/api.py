@@ -306,6 +306,20 @@ def analyze_context(rig: Rig, record: Record) -> AnalysisResult:
     return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx)
 
 
+def ghost_states(result: AnalysisResult, effects: list[Effect]) -> tuple[str, np.ndarray, np.ndarray]:
+    """(kind, t (n,), states) of the model with ``effects``, for the 3D view's translucent ghost.
+
+    Arm: (n, 1 + N) hub angle and modal coordinates of the model's own k-step
+    trajectory (the rig's N modes); SCARA: (n, 3) predicted joint positions.
+    """
+    ev = result.family.evaluate(list(effects))
+    t = result.data.t
+    if isinstance(result.rig, FlexArmRig):
+        N = result.rig.model.modes
+        return "flexible_arm", t, np.ascontiguousarray(ev.pred_states[:, :1 + N])
+    return "scara", t, np.ascontiguousarray(ev.pred[:, :3])
+
+
 def simulate_choice(result: AnalysisResult, effects: list[Effect]) -> dict:
     """Re-run the model with a chosen set of effects (the dashboard's switches): curves and fit."""
     ev = result.family.evaluate(list(effects))
@@ -318,4 +332,5 @@ def simulate_choice(result: AnalysisResult, effects: list[Effect]) -> dict:
             "failures": result.failures(ev), "series": result.series(ev)}
 
 
-__all__ = ["AnalysisInputError", "AnalysisResult", "analyze", "analyze_context", "simulate_choice", "SIGNATURES"]
+__all__ = ["AnalysisInputError", "AnalysisResult", "analyze", "analyze_context", "ghost_states", "simulate_choice",
+           "SIGNATURES"]

@@ -205,10 +205,11 @@ class ArmFamily:
         pred = np.empty((n, ny))
         innov = np.empty((n, ny))
         states = np.empty((n, plant.n_aug))
+        pstates = np.empty((n, plant.n_aug))
         arm_filter_predict(plant.params, K, self.initial_state(plant, U), U, self.Y, self.horizon, self.burn,
-                           pred, innov, states)
+                           pred, innov, states, pstates)
         r = (self.Y[self.burn:] - pred[self.burn:]) / self.data.scale
-        return Evaluation.from_errors(r, self.half - self.burn, pred, innov, states, truth)
+        return Evaluation.from_errors(r, self.half - self.burn, pred, innov, states, truth, pstates)
 
     def free_run(self, ev: Evaluation) -> np.ndarray:
         """Open-loop simulation from the filtered state at the end of the burn-in (drifts: shown, not scored)."""

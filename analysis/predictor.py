@@ -56,16 +56,17 @@ class Evaluation:
     innov: np.ndarray
     states: np.ndarray
     truth: object
+    pred_states: np.ndarray | None = None  # (n, n_x) the model's own (k-step) trajectory
 
     @classmethod
-    def from_errors(cls, r: np.ndarray, half: int, pred, innov, states, truth) -> "Evaluation":
+    def from_errors(cls, r: np.ndarray, half: int, pred, innov, states, truth, pred_states=None) -> "Evaluation":
         """From normalised errors r (m, n_y) of the scored samples; ``half`` splits them in two."""
         if not np.all(np.isfinite(r)):  # a model that blows up on this record is infinitely wrong
             r = np.full_like(r, 1e150)
         r2 = r * r
         ch = r2.mean(axis=0)
         hc = np.vstack([r2[:half].mean(axis=0), r2[half:].mean(axis=0)])
-        return cls(float(ch.mean()), ch, hc.mean(axis=1), r.ravel(), hc, pred, innov, states, truth)
+        return cls(float(ch.mean()), ch, hc.mean(axis=1), r.ravel(), hc, pred, innov, states, truth, pred_states)
 
 
 # --------------------------------------------------------------------------- arm kernels
@@ -86,7 +87,7 @@ def _correct(P, K, x, yh, Y, s, innov):
 
 
 @njit(cache=True, nogil=True, _nrt=False)
-def _filter_predict(P, K, x, xp, wk, wk2, yh, yp, U, Y, horizon, burn, pred, innov, xlog):
+def _filter_predict(P, K, x, xp, wk, wk2, yh, yp, U, Y, horizon, burn, pred, innov, xlog, xplog):
     n, ny = Y.shape
     nx = x.shape[0]
     for s in range(n):
@@ -99,22 +100,27 @@ def _filter_predict(P, K, x, xp, wk, wk2, yh, yp, U, Y, horizon, burn, pred, inn
         ak.outputs(xp, P, yp)
         for c in range(ny):
             pred[s, c] = yp[c]
+        for i in range(nx):
+            xplog[s, i] = xp[i]
         ak.advance(x, U[s], P, wk)
         ak.advance(xp, U[s], P, wk2)
 
 
-def arm_filter_predict(P, K, x0, U, Y, horizon, burn, pred, innov, xlog):
+def arm_filter_predict(P, K, x0, U, Y, horizon, burn, pred, innov, xlog, xplog=None):
     """Run the filter and the piecewise predictor over a record.
 
     pred[s] = ŷ(s | s0) with s0 the start of the window containing s (windows
     of ``horizon`` samples from ``burn`` on); innov[s] = y(s) − ŷ(s|s−1).
-    ``xlog`` (n, n_x) receives the filtered states. Before ``burn`` the
+    ``xlog`` (n, n_x) receives the filtered states, ``xplog`` the predictor's
+    (the model's own trajectory, for the 3D ghost). Before ``burn`` the
     prediction equals the filtered output (no error counted there).
     """
     ny = Y.shape[1]
+    if xplog is None:
+        xplog = np.empty_like(xlog)
     width = max(x0.shape[0], 2 * int(P.ip[0]) + 2 * int(P.ip[1]))
     _filter_predict(P, np.ascontiguousarray(K), x0.copy(), x0.copy(), np.zeros((8, width)), np.zeros((8, width)),
-                    np.zeros(ny), np.zeros(ny), U, Y, horizon, burn, pred, innov, xlog)
+                    np.zeros(ny), np.zeros(ny), U, Y, horizon, burn, pred, innov, xlog, xplog)
 
 
 @njit(cache=True, nogil=True, _nrt=False)

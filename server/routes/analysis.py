@@ -111,6 +111,25 @@ def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> 
     return simulate_choice(res, effects)
 
 
+@router.post("/api/sessions/{session_id}/ghost", summary="draw the model with these effects as the 3D view's ghost")
+def ghost(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dict[str, Any]:
+    """While the session is replayed, the 3D view draws this model translucent beside the measured arm."""
+    from analysis.api import ghost_states
+    from plant.effects import Effect, apply_effects
+
+    view = getattr(request.app.state, "view3d", None)
+    if view is None:
+        raise InputError("the 3D view is not running on this server")
+    with _session_404():
+        res = _jobs(request).result_for(session_id)
+    effects = [Effect(e.effect, e.params) for e in body.effects]
+    apply_effects(res.rig, effects)
+    kind, t, states = ghost_states(res, effects)
+    label = "model" + (" + " + ", ".join(e.id for e in effects) if effects else " (nominal)")
+    view.set_ghost(kind, t, states, session=session_id, label=label)
+    return {"session": session_id, "label": label, "samples": int(len(t))}
+
+
 @router.get("/api/experiments/{experiment_id}/monitor", summary="the live model monitor of a run")
 def monitor(exp: ExperimentDep, _: Viewer) -> dict[str, Any]:
     mon = getattr(exp, "monitor", None)

@@ -101,6 +101,12 @@ def test_analysis_job_on_a_recorded_session(app_client, friction_run):
     off = c.post(f"/api/sessions/{sid}/simulate", headers=VI, json={"effects": []}).json()
     assert on["fit_percent"] > off["fit_percent"] and on["cost"] < 0.5 * off["cost"]
     assert off["fit_percent"] == pytest.approx(on["baseline_fit_percent"])
+    # the model as the 3D view's ghost while the session is replayed
+    g = c.post(f"/api/sessions/{sid}/ghost", headers=VI,
+               json={"effects": [{"effect": "hub_coulomb_friction", "params": {"torque": 0.08}}]})
+    if g.status_code != 422 or "3D view is not running" not in g.text:
+        assert g.status_code == 200, g.text
+        assert g.json()["samples"] > 1000 and "hub_coulomb_friction" in g.json()["label"]
     bad = c.post(f"/api/sessions/{sid}/simulate", headers=VI,
                  json={"effects": [{"effect": "hub_coulomb_friction", "params": {"torque": 99}}]})
     assert bad.status_code == 422 and "physical range" in bad.text

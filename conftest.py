@@ -1,4 +1,5 @@
-"""Suite-wide test ordering.
+"""Suite-wide test ordering (at the repository root: a conftest in tests/ would put tests/ on sys.path,
+where tests/plant, tests/armlab … would shadow the real packages as namespace packages).
 
 The browser tests run last: Playwright's sync API keeps an asyncio loop
 running in the main thread for as long as its browser fixture lives, and any
