@@ -250,3 +250,45 @@ async function parse(res) {
   const { message, fields } = describeDetail(body?.detail ?? (text || res.statusText));
   throw new ApiError(res.status, message || `HTTP ${res.status}`, fields);
 }
+
+// ---------------------------------------------------------------- analysis (issue 8)
+// Thin wrappers over the analysis routes, so the pages name what they ask for.
+// Each resolves to the server's JSON and rejects with ApiError in the server's words.
+
+/** Start analysing a session (live or imported) → the job {id, state, progress, message}. @param {Api} api @param {string} sessionId */
+export function startAnalysis(api, sessionId) { return api.post(`/api/sessions/${sessionId}/analysis`); }
+
+/** A job's progress, and its result (spec §3 JSON) once done. @param {Api} api @param {string} jobId */
+export function analysisJob(api, jobId) { return api.get(`/api/analysis/${jobId}`); }
+
+/** A finished job's curves: measured, nominal and final model, residual spectrum and correlations. */
+export function analysisSeries(api, jobId, points = 3000) { return api.get(`/api/analysis/${jobId}/series`, { points }); }
+
+/**
+ * The model with exactly these effects on the session (the effect switches): fit, failures, curves.
+ * @param {Api} api @param {string} sessionId @param {{effect: string, params: object}[]} effects @param {AbortSignal} [signal]
+ */
+export function simulateEffects(api, sessionId, effects, signal) {
+  return api.post(`/api/sessions/${sessionId}/simulate`, { effects }, { signal });
+}
+
+/** Draw that model as the 3D view's translucent ghost while the session is followed. */
+export function setGhost(api, sessionId, effects) { return api.post(`/api/sessions/${sessionId}/ghost`, { effects }); }
+
+/** The live model monitor of a running experiment. */
+export function modelMonitor(api, experimentId) { return api.get(`/api/experiments/${experimentId}/monitor`); }
+
+/** Guided experiments for a rig: which run exposes which effect. */
+export function guidedProgrammes(api, rig) { return api.get('/api/guided', { rig }); }
+
+/**
+ * Start a guided experiment (operator): {rig, effect | programme, driver, driver_options, controller?, time_scale?}.
+ * @param {Api} api @param {object} body
+ */
+export function startProgramme(api, body) { return api.post('/api/programmes', body); }
+
+/** A guided experiment's progress and, once it has ended, its analysis job. */
+export function programmeStatus(api, experimentId) { return api.get(`/api/programmes/${experimentId}`); }
+
+/** The thesis's measured mode shapes against the model's (one table, or all 14). */
+export function modeShapes(api, table, rig) { return api.get('/api/modeshapes', { table, rig }); }
