@@ -292,3 +292,38 @@ export function programmeStatus(api, experimentId) { return api.get(`/api/progra
 
 /** The thesis's measured mode shapes against the model's (one table, or all 14). */
 export function modeShapes(api, table, rig) { return api.get('/api/modeshapes', { table, rig }); }
+
+// ---- identification and rig versions (the characterise page; docs/identify.md, "REST")
+
+/**
+ * Identify the rig from a recorded or imported session.
+ * @param {Api} api @param {string} sessionId
+ * @param {{method?: string, hub?: string, structure?: string, max_modes?: number, t0?: number, t1?: number}} [body]
+ */
+export function identifySession(api, sessionId, body = {}) {
+  return api.post(`/api/identify/sessions/${encodeURIComponent(sessionId)}`, body);
+}
+
+/** The thesis's 25-trial mode-shape tables against a rig's model. @param {Api} api @param {string} [rig] */
+export function thesisShapes(api, rig) {
+  return api.get('/api/identify/thesis-shapes', { rig });
+}
+
+/** `{name, current, versions}` of a rig, newest first. @param {Api} api @param {string} name */
+export function rigVersions(api, name) {
+  return api.get(`/api/rig-versions/${encodeURIComponent(name)}`);
+}
+
+/** One stored version: metadata and `toml`. @param {Api} api @param {string} name @param {string} digest */
+export function rigVersion(api, name, digest) {
+  return api.get(`/api/rig-versions/${encodeURIComponent(name)}/${encodeURIComponent(digest)}`);
+}
+
+/**
+ * Accept corrections into a new rig version (operator): 201 with the TOML and a unified `diff`.
+ * @param {Api} api @param {string} name
+ * @param {{updates: Record<string, number|string>, session_id?: string, base_digest?: string, note?: string}} body
+ */
+export function acceptRigVersion(api, name, body) {
+  return api.post(`/api/rig-versions/${encodeURIComponent(name)}`, body);
+}
