@@ -11,10 +11,13 @@ const ROUTES = [
   { pattern: /^\/sessions$/, module: './views/sessions.js', nav: 'sessions' },
   { pattern: /^\/replay\/([0-9a-f]+)$/, module: './views/replay.js', nav: 'sessions' },
   { pattern: /^\/compare\/([0-9a-f]+)\/([0-9a-f]+)$/, module: './views/compare.js', nav: 'sessions' },
+  { pattern: /^\/characterise$/, module: './views/characterise.js', nav: 'characterise' },
+  { pattern: /^\/analysis\/([0-9a-f]+)$/, module: './views/analysis.js', nav: 'sessions' },
 ];
 const NAV = [
   { id: 'live', label: 'Live', href: '#/live' },
   { id: 'sessions', label: 'Sessions', href: '#/sessions' },
+  { id: 'characterise', label: 'Characterise', href: '#/characterise' },
 ];
 const STATUS_EVERY_MS = 2000;
 

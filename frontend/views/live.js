@@ -5,6 +5,7 @@ import { h, showError, clearError } from '../components/feedback.js';
 import { TelemetryCharts, plotChannels } from '../components/charts.js';
 import { GainsPanel } from '../components/gains.js';
 import { View3D } from '../components/view3d.js';
+import { MonitorBanner } from '../components/monitor.js';
 
 export const title = 'Live';
 
@@ -85,6 +86,7 @@ class LivePage {
     this.chartsBox = h('section', { class: 'panel charts-panel', 'aria-label': 'live plots' });
     root.append(h('div', { class: 'live' }, controls, this.mainCol));
     this.view3d = new View3D(this.mainCol, ctx);
+    this.monitor = new MonitorBanner(this.mainCol, ctx);   // the live model monitor, above the 3D view
     this.mainCol.append(this.chartsBox);
     this.gainsPanel = new GainsPanel(this.mainCol, ctx);
 
@@ -223,6 +225,7 @@ class LivePage {
       error: (d) => showError(this.expErr, new Error(d)),
     });
     this.gainsPanel.load(exp);
+    this.monitor.watch(exp);
     this.timers.push(setInterval(() => this.refreshExperiment(), HEALTH_EVERY_MS));
   }
 
@@ -233,6 +236,7 @@ class LivePage {
     this.timers = [];
     if (message) {
       this.exp = null;
+      this.monitor.hide();
       this.state.textContent = message;
       this.gainsPanel.load(null);
       this.health.replaceChildren();
@@ -308,6 +312,7 @@ class LivePage {
     document.removeEventListener('armlab:estop', this._onEstop);
     this.charts?.destroy();
     this.view3d.destroy();
+    this.monitor.destroy();
   }
 }
 

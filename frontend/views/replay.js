@@ -45,6 +45,7 @@ class ReplayPage {
     root.append(
       h('section', { class: 'panel', 'aria-labelledby': 'replay-h' },
         h('h2', { id: 'replay-h' }, `Replay of session ${id.slice(0, 8)}`), this.meta,
+        h('p', { class: 'row' }, h('a', { class: 'button', id: 'replay-analyse', href: `#/analysis/${id}` }, 'Analyse: where does the model fail?')),
         h('div', { class: 'timeline' },
           this.playBtn,
           h('label', { for: 'speed' }, 'Speed'), this.speedSel,

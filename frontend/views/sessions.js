@@ -49,6 +49,7 @@ class SessionsPage {
     this.rigName = h('select', { id: 'imp-rig-name', name: 'rig_name' }, h('option', { value: '' }, '— or a built-in rig —'));
     this.impErr = h('p', { id: 'import-error', class: 'error-text', role: 'alert' });
     this.impBars = h('div');
+    this.impDone = h('p', { id: 'import-done', class: 'row', 'aria-live': 'polite' });
     this.importForm = h('form', { class: 'import', novalidate: true, 'aria-labelledby': 'imp-h' },
       h('div', { class: 'grid2' },
         h('label', { for: 'imp-csv' }, 'Measurement (CSV)'), this.csv,
@@ -56,7 +57,7 @@ class SessionsPage {
         h('label', { for: 'imp-rig-name' }, 'Built-in rig'), this.rigName),
       h('p', { class: 'help' }, 'The spec\'s CSV format; every problem is reported with its line and column.'),
       h('div', { class: 'row' }, h('button', { type: 'submit', class: 'primary' }, 'Import')),
-      this.impBars, this.impErr);
+      this.impBars, this.impDone, this.impErr);
 
     root.append(
       h('section', { class: 'panel', 'aria-labelledby': 'sess-h' }, h('h2', { id: 'sess-h' }, 'Sessions'),
@@ -124,7 +125,10 @@ class SessionsPage {
       h('td', { class: 'num' }, s.duration != null ? s.duration.toFixed(1) : '–'),
       h('td', { class: 'num' }, s.n_samples ?? '–'),
       h('td', {}, recording ? 'recording …' : s.end_reason),
-      h('td', {}, h('a', { class: 'button', href: `#/replay/${id}`, 'aria-label': `replay session ${id.slice(0, 8)}` }, 'Replay')),
+      h('td', {}, h('div', { class: 'actions' },
+        h('a', { class: 'button', href: `#/replay/${id}`, 'aria-label': `replay session ${id.slice(0, 8)}` }, 'Replay'),
+        h('a', { class: 'button', href: `#/analysis/${id}`, 'aria-label': `analyse session ${id.slice(0, 8)}`,
+          title: 'compare the model with this run and find what it misses' }, 'Analyse'))),
       h('td', {}, downloadButtons(this.ctx, id, { compact: true })),
       h('td', {}, del, err));
   }
@@ -145,6 +149,7 @@ class SessionsPage {
 
   async import() {
     clearError(this.impErr, this.importForm);
+    this.impDone.replaceChildren();
     const form = new FormData();
     const csv = this.csv.files[0];
     if (!csv) { showError(this.impErr, new Error('choose the measurement CSV file')); this.csv.setAttribute('aria-invalid', 'true'); return; }
@@ -159,6 +164,9 @@ class SessionsPage {
           sent >= total ? `checking ${csv.name} …` : `uploading ${csv.name}: ${bytes(sent)} of ${bytes(total)}`),
       });
       bar.done(`imported as session ${r.id.slice(0, 8)}`);
+      this.impDone.replaceChildren(`Imported ${csv.name} as session ${r.id.slice(0, 8)}.`,
+        h('a', { class: 'button', id: 'import-analyse', href: `#/analysis/${r.id}` }, 'Analyse it'),
+        h('a', { class: 'button', href: `#/replay/${r.id}` }, 'Replay it'));
       this.ctx.toast(`imported ${csv.name} as session ${r.id.slice(0, 8)}`);
       this.offset = 0;
       this.load();
