@@ -1,8 +1,8 @@
 # The lab server with PostgreSQL for its sessions: `docker compose up -d`, then
 # `docker compose logs server` shows the start-up URLs with the tokens.
-# Fixed tokens: put ARMLAB_OPERATOR_TOKEN / ARMLAB_VIEWER_TOKEN (>= 8 characters)
-# into armlab.env next to this file. See docs/sessions.md.
-name: armlab
+# Fixed tokens: export ARMLAB_OPERATOR_TOKEN / ARMLAB_VIEWER_TOKEN (>= 8 characters)
+# before `docker compose up` (they pass through; unset, the server generates them).
+# Valid for Compose v2 (`docker compose`) and v1 (`docker-compose`). See docs/sessions.md.
 
 services:
   db:
@@ -29,9 +29,8 @@ services:
     environment:
       ARMLAB_DATABASE_URL: postgresql+psycopg://armlab:${ARMLAB_DB_PASSWORD:-armlab}@db:5432/armlab
       ARMLAB_DATA_DIR: /data
-    env_file:
-      - path: armlab.env
-        required: false
+      ARMLAB_OPERATOR_TOKEN:   # empty: passed through from the shell, left unset if it is unset
+      ARMLAB_VIEWER_TOKEN:
     ports:
       - "127.0.0.1:8000:8000"   # loopback only, as `armlab serve` by default
     volumes:

@@ -28,7 +28,8 @@ from plant.rig import (
 )
 from plant.tomlio import dumps_toml
 
-SPEC = Path(__file__).resolve().parents[3] / "shared" / "spec" / "rig-and-data.md"
+# the contract as the project keeps it (docs/spec/ is a copy of shared/spec/rig-and-data.md)
+SPEC = Path(__file__).resolve().parents[2] / "docs" / "spec" / "rig-and-data.md"
 FLEX_TEXT = builtin_rig_path("flexarm-default").read_text(encoding="utf-8")
 SCARA_TEXT = builtin_rig_path("chula2-default").read_text(encoding="utf-8")
 
@@ -98,7 +99,6 @@ def _spec_blocks() -> dict[str, str]:
     return {tomllib.loads(b)["rig"]["name"]: b for b in blocks}
 
 
-@pytest.mark.skipif(not SPEC.exists(), reason="shared/spec not next to the repository")
 @pytest.mark.parametrize("name", ["flexarm-default", "chula2-default"])
 def test_builtin_rig_equals_the_spec_document(name):
     """The TOML printed in the spec and the shipped file describe the same rig, key for key."""

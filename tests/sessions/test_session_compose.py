@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 import subprocess
@@ -55,8 +56,11 @@ def test_docker_compose_config_validates():
     elif shutil.which("docker-compose"):
         cmd = [shutil.which("docker-compose")]
     if cmd is None:
-        pytest.skip("no 'docker compose' plugin or docker-compose binary here: the structure is checked by the "
-                    "tests above; run 'docker compose config' where Docker Compose is installed")
+        msg = ("no 'docker compose' plugin or docker-compose binary here: install it (apt-get install "
+               "docker-compose) to validate the file; the structure is checked by the tests above")
+        if os.environ.get("CI") == "true":
+            pytest.fail(msg)
+        pytest.skip(msg)
     r = subprocess.run([*cmd, "-f", str(ROOT / "docker-compose.yml"), "config", "--quiet"], capture_output=True,
                        text=True, cwd=ROOT)
     assert r.returncode == 0, r.stderr
