@@ -26,12 +26,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                                    "measurement CSV in the spec's format.")
     s.add_argument("--rig", required=True, help="rig TOML file or built-in rig name")
     s.add_argument("--input", required=True,
-                   help="step | pulses | chirp | prbs | zero | FILE.csv (columns t and the rig's inputs)")
+                   help="open loop: step | pulses | chirp | prbs | zero | FILE.csv (columns t and the rig's inputs); "
+                        "closed loop: closed-steps (setpoint steps) | closed-bang (bang-bang setpoint) under --controller")
     s.add_argument("--duration", type=float, required=True, help="seconds")
     s.add_argument("--out", required=True, help="output CSV path ('-' for stdout)")
     s.add_argument("--effect", action="append", default=[], metavar="ID:param=value",
                    help="hidden effect, repeatable (lists as a;b;c), e.g. hub_coulomb_friction:torque=0.05")
     s.add_argument("--amplitude", type=float, help="excitation amplitude (N m; default per input)")
+    s.add_argument("--controller", help="closed-loop inputs: pd, lqr, lqr-kalman … (arm, default lqr); "
+                                        "computed-torque, pid (SCARA, default computed-torque)")
     s.add_argument("--seed", type=int, default=0, help="noise and PRBS seed")
     s.add_argument("--no-noise", action="store_true", help="ideal sensors")
     s.set_defaults(func=run_simulate)
@@ -79,6 +82,45 @@ def run_modes(args: argparse.Namespace) -> int:
     return 0
 
 
+CLOSED = ("closed-steps", "closed-bang")
+
+
+def closed_loop(rig, name: str, controller: str | None, amplitude: float | None, seed: int):
+    """A controller callback for ``plant.simulate``: setpoint steps (or a bang-bang setpoint) under a controller.
+
+    Arm: steps of ±``amplitude`` rad (default 0.5) every 2 s in a seeded random order (closed-steps),
+    or ±amplitude alternating every 2 s (closed-bang). SCARA: joint-space steps of the same pattern
+    around the middle of the workspace.
+    """
+    import numpy as np
+
+    from controllers import make_controller
+    from plant.rig import FlexArmRig
+
+    arm = isinstance(rig, FlexArmRig)
+    ctl = make_controller(controller or ("lqr" if arm else "computed-torque"), rig)
+    a = 0.5 if amplitude is None else amplitude
+    levels = np.random.default_rng(seed).uniform(-1.0, 1.0, 64)
+    first = [True]
+
+    def level(t: float) -> float:
+        k = int(t / 2.0)
+        if name == "closed-bang":
+            return a if k % 2 == 0 else -a
+        return 0.0 if k == 0 else a * levels[k % len(levels)]
+
+    def step(k: int, t: float, y):
+        if first[0]:
+            ctl.reset(y)
+            first[0] = False
+        if arm:
+            return ctl.step(y, np.array([level(t)]))
+        r = np.array([0.3 + 0.6 * level(t), 0.5 - 0.5 * level(t), 0.25 + 0.1 * level(t)])
+        return np.array(ctl.step(y, r), dtype=float)
+
+    return step
+
+
 def run_simulate(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -89,7 +131,9 @@ def run_simulate(args: argparse.Namespace) -> int:
 
     rig = load_rig(args.rig)
     truth = truth_for(rig, args.effect)
-    if args.input in NAMES:
+    if args.input in CLOSED:
+        U = closed_loop(rig, args.input, args.controller, args.amplitude, args.seed)
+    elif args.input in NAMES:
         U = excitation(rig, args.input, args.duration, amplitude=args.amplitude, seed=args.seed)
     else:
         U = input_from_csv(rig, Path(args.input), args.duration)

@@ -332,3 +332,17 @@ def test_console_script(tmp_path):
     assert sim.returncode == 0, sim.stderr
     rec = read_csv(tmp_path / "s.csv")
     assert ["t", *rec.columns] == SCARA_COLUMNS and rec.n == 100
+
+
+@pytest.mark.parametrize("rig,inp", [("flexarm-default", "closed-steps"), ("chula2-default", "closed-bang")])
+def test_simulate_closed_loop_excitations(tmp_path, rig, inp):
+    """Closed-loop records (setpoint steps under a controller), the excitation a lab uses most."""
+    from plant.measurement import check_against_rig, read_csv
+    from plant.rig import load_rig
+
+    out = tmp_path / "cl.csv"
+    assert main(["simulate", "--rig", rig, "--input", inp, "--duration", "5", "--out", str(out), "--seed", "3"]) == 0
+    rec = read_csv(out)
+    check_against_rig(rec, load_rig(rig))
+    moving = rec["theta"] if rig.startswith("flexarm") else rec["theta1"]
+    assert np.ptp(moving) > 0.2  # the controller followed the setpoint steps
