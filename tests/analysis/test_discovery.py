@@ -230,3 +230,19 @@ def test_two_effects_under_open_loop_pulses():
     assert set(out["verdict"]) == {"hub_coulomb_friction", "sensor_delay"}
     assert _param(out, "sensor_delay", "delay") == pytest.approx(0.003, rel=0.1)
     assert [s for s in out["model"]["structure"] if s["chosen"]][0]["terms"] == "consistent"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller,truth,param,value", [
+    ("lqr", "amplifier_lag:time_constant=0.005", "time_constant", 0.005),
+    ("lqr-kalman", "hub_viscous_friction:coefficient=0.05", "coefficient", 0.05),
+])
+def test_hidden_effect_under_the_lqr_controllers(controller, truth, param, value):
+    """Other controllers: the LQR with an observer or a Kalman filter in the loop (controllers package)."""
+    from armlab.plant_cli import closed_loop
+
+    effect = truth.split(":")[0]
+    ctl = closed_loop(ARM, "closed-steps", controller, 0.6, seed=70)
+    out = run(("lqr", controller), ARM, ctl, [truth], seed=71)
+    assert out["verdict"][:1] == [effect]
+    assert _param(out, effect, param) == pytest.approx(value, rel=0.25)
