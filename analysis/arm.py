@@ -209,7 +209,8 @@ class ArmFamily:
         arm_filter_predict(plant.params, K, self.initial_state(plant, U), U, self.Y, self.horizon, self.burn,
                            pred, innov, states, pstates)
         r = (self.Y[self.burn:] - pred[self.burn:]) / self.data.scale
-        return Evaluation.from_errors(r, self.half - self.burn, pred, innov, states, truth, pstates)
+        return Evaluation.from_errors(r, self.half - self.burn, pred, innov, states, truth, pstates,
+                                      self.Y[self.burn:], self.data.scale)
 
     def free_run(self, ev: Evaluation) -> np.ndarray:
         """Open-loop simulation from the filtered state at the end of the burn-in (drifts: shown, not scored)."""

@@ -95,13 +95,15 @@ class Engine:
     def close(self) -> None:
         self.pool.shutdown(wait=False)
 
-    def evaluate(self, effects: list[Effect]):
+    def evaluate(self, effects: list[Effect], full: bool = False):
+        """One model run (cached). Only the nominal model and those asked for ``full`` keep their
+        time series; the rest keep costs and the residual (a 20 s record's series are ~5 MB a run)."""
         k = _key(effects)
         ev = self.cache.get(k)
-        if ev is None:
+        if ev is None or (full and ev.light):
             ev = self.family.evaluate(list(effects))
-            self.cache[k] = ev
             self.evaluations += 1
+            self.cache[k] = ev if (full or not effects) else ev.lightened()
         return ev
 
     def evaluate_many(self, sets: list[list[Effect]]) -> list:
@@ -358,7 +360,7 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     while best is not None and significant(cur, best.evaluation, noise_floor, best.sig.id):
         selected = selected_next if selected_next is not None else _joint_refit(engine, [*selected, best], ctx)
         remaining = [s for s in remaining if s.id != best.sig.id]
-        cur = engine.evaluate([f.effect for f in selected])
+        cur = engine.evaluate([f.effect for f in selected], full=True)
         ladder.append((best.sig.id, cur))
         prog(min(0.6 + 0.1 * rnd, 0.9), f"added {best.sig.id}; looking for more")
         if not remaining or len(selected) >= 4:
@@ -389,13 +391,13 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
             selected_next = None
         rnd += 1
     selected = _backward(engine, selected, ctx, noise_floor)
-    final = engine.evaluate([f.effect for f in selected]) if selected else base_ev
-    if len(ladder) - 1 != len(selected):
-        ladder = [("nominal", base_ev)]
-        acc: list[Effect] = []
-        for f in selected:
-            acc.append(f.effect)
-            ladder.append((f.sig.id, engine.evaluate(list(acc))))
+    final = engine.evaluate([f.effect for f in selected], full=True) if selected else base_ev
+    # the ladder with the final values: fit after each added effect, nominal first
+    ladder = [("nominal", base_ev)]
+    acc: list[Effect] = []
+    for f in selected:
+        acc.append(f.effect)
+        ladder.append((f.sig.id, engine.evaluate(list(acc), full=True)))
     return Discovery(base_ev, first, alone, selected, ladder, final, noise_floor, engine.evaluations)
 
 

@@ -57,16 +57,36 @@ class Evaluation:
     states: np.ndarray
     truth: object
     pred_states: np.ndarray | None = None  # (n, n_x) the model's own (k-step) trajectory
+    nrmse: np.ndarray | None = None        # (n_y,) ‖y − ŷ‖/‖y − ȳ‖ over the scored samples
+
+    @property
+    def light(self) -> bool:
+        return self.pred is None
+
+    def lightened(self) -> "Evaluation":
+        """The same without the time series (kept for decisions: costs and the residual)."""
+        return Evaluation(self.cost, self.cost_channels, self.cost_halves, self.residual, self.halves_channels,
+                          None, None, None, self.truth, None, self.nrmse)
 
     @classmethod
-    def from_errors(cls, r: np.ndarray, half: int, pred, innov, states, truth, pred_states=None) -> "Evaluation":
-        """From normalised errors r (m, n_y) of the scored samples; ``half`` splits them in two."""
+    def from_errors(cls, r: np.ndarray, half: int, pred, innov, states, truth, pred_states=None,
+                    y: np.ndarray | None = None, scale: np.ndarray | None = None) -> "Evaluation":
+        """From normalised errors r (m, n_y) of the scored samples; ``half`` splits them in two.
+
+        With the scored measurements ``y`` and the ``scale`` that normalised r, the
+        per-channel NRMSE of MATLAB's ``compare`` is kept too.
+        """
+        nrmse = None
         if not np.all(np.isfinite(r)):  # a model that blows up on this record is infinitely wrong
             r = np.full_like(r, 1e150)
+        if y is not None and scale is not None:
+            den = np.sqrt(((y - y.mean(axis=0)) ** 2).sum(axis=0))
+            nrmse = np.sqrt((r * r).sum(axis=0)) * scale / np.maximum(den, 1e-300)
         r2 = r * r
         ch = r2.mean(axis=0)
         hc = np.vstack([r2[:half].mean(axis=0), r2[half:].mean(axis=0)])
-        return cls(float(ch.mean()), ch, hc.mean(axis=1), r.ravel(), hc, pred, innov, states, truth, pred_states)
+        return cls(float(ch.mean()), ch, hc.mean(axis=1), r.ravel(), hc, pred, innov, states, truth, pred_states,
+                   nrmse)
 
 
 # --------------------------------------------------------------------------- arm kernels

@@ -64,7 +64,8 @@ class ScaraFamily:
         pred = np.empty_like(Y)
         scara_predict(params, self.Y0, U, self.data.h, self.nsub, self.horizon, self.burn, pred)
         r = (Y[self.burn:] - pred[self.burn:]) / self.data.scale
-        return Evaluation.from_errors(r, self.half - self.burn, pred, Y - pred, Y, truth)
+        return Evaluation.from_errors(r, self.half - self.burn, pred, Y - pred, Y, truth, None,
+                                      Y[self.burn:], self.data.scale)
 
     def regression(self, ids: list[str]) -> dict[str, np.ndarray]:
         """Linear estimates of effect vectors (see :func:`regression`)."""
