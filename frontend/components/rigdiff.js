@@ -12,10 +12,10 @@ const KEYS = ['tip.mass', 'hub.inertia', 'arm.youngs_modulus', 'arm.density', 't
 /** A unified diff with its added and removed lines marked. @param {string} diff */
 export function diffView(diff) {
   return h('pre', { class: 'diff', id: 'rig-diff', tabindex: 0, 'aria-label': 'rig file diff' },
-    ...diff.split('\n').map((line) => h('span', {
-      class: line.startsWith('+++') || line.startsWith('---') ? 'diff-file'
-        : line.startsWith('@@') ? 'diff-hunk' : line.startsWith('+') ? 'diff-add' : line.startsWith('-') ? 'diff-del' : '',
-    }, `${line}\n`)));
+    ...diff.replace(/\n$/, '').split('\n').map((line) => h('span', {
+      class: `diff-line ${line.startsWith('+++') || line.startsWith('---') ? 'diff-file'
+        : line.startsWith('@@') ? 'diff-hunk' : line.startsWith('+') ? 'diff-add' : line.startsWith('-') ? 'diff-del' : ''}`,
+    }, line || '\u00a0')));
 }
 
 export class RigFilePanel {
@@ -26,6 +26,8 @@ export class RigFilePanel {
     this.res = null;
     this.rigName = null;
     this.accepted = null;
+    /** @type {((version: any) => void) | null} called after a version is accepted */
+    this.onAccepted = null;
     this.corr = h('div', { class: 'corrections', id: 'corrections' });
     this.keyIn = h('input', { id: 'own-key', name: 'key', type: 'text', list: 'own-keys', placeholder: 'tip.mass', 'aria-describedby': 'own-error' });
     this.valIn = h('input', { id: 'own-value', name: 'value', type: 'text', inputmode: 'decimal', placeholder: '0.13', 'aria-describedby': 'own-error' });
@@ -128,6 +130,7 @@ export class RigFilePanel {
         v.diff ? diffView(v.diff) : h('p', { class: 'muted' }, 'The change gives the same rig file: no new content.'));
       this.ctx.toast(`rig ${this.res.rig}: version ${String(v.digest).slice(0, 12)} accepted`);
       await this.loadVersions(this.res.rig);
+      this.onAccepted?.(v);
       return true;
     } catch (e) {
       this.lastError = e;

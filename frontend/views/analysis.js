@@ -156,11 +156,15 @@ class AnalysisPage {
     this.fitNow = h('p', { class: 'fit-now', id: 'fit-now', 'aria-live': 'polite' }, '…');
     this.fitNote = h('p', { class: 'muted', id: 'fit-note' });
     this.fitTable = h('div', { id: 'fit-table' });
+    this.laddersBox = h('div', { class: 'ladders', 'aria-labelledby': 'ladder-h' },
+      h('h3', { id: 'ladder-h' }, 'The error ladder'),
+      h('p', { class: 'help' }, 'Fit after each effect you add, nominal first.'));
     const summary = h('section', { class: 'panel', 'aria-labelledby': 'sum-h' },
       h('h2', { id: 'sum-h' }, 'What the analysis found'),
       h('div', { class: 'summary-grid' },
         h('div', {}, h('p', { class: 'muted' }, 'Fit of the model you have switched on'), this.fitNow, this.fitNote),
-        h('div', {}, ...this.verdictText(result))),
+        h('div', {}, ...this.verdictText(result)),
+        this.laddersBox),
       this.fitTable,
       h('p', { class: 'help' }, `Fit % = 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) of the model's ${result.model.metric}, as MATLAB's compare; 100 % predicts every sample. `
         + `Nominal model: ${result.model.nominal ?? result.rig}.`));
@@ -187,11 +191,8 @@ class AnalysisPage {
     other.forEach((c, i) => this.otherList.append(this.card(c, sig.length + i + 1)));
     if (!result.candidates.length) this.candList.append(h('li', { class: 'muted' }, 'No candidate effects for this rig.'));
 
-    const ladders = h('section', { class: 'panel', 'aria-labelledby': 'ladder-h' },
-      h('h2', { id: 'ladder-h' }, 'The error ladder'),
-      h('p', { class: 'help' }, 'Fit after each effect you add, nominal first.'));
-    this.ladder = new Ladder(ladders, { id: 'ladder', caption: 'Your model' });
-    this.found = new Ladder(ladders, { id: 'ladder-found', caption: 'What the analysis added, in its order' });
+    this.ladder = new Ladder(this.laddersBox, { id: 'ladder', caption: 'Your model' });
+    this.found = new Ladder(this.laddersBox, { id: 'ladder-found', caption: 'What the analysis added, in its order' });
     this.found.set(result.ladder || []);
 
     this.curvesBox = h('section', { class: 'panel', 'aria-labelledby': 'curves-h' },
@@ -212,10 +213,11 @@ class AnalysisPage {
     this.playback = new Playback(view, (t, speed, paused, now) => this.playAt(t, speed, paused, now));
     this.view3d.el.insertBefore(this.playback.el, this.view3d.frame);
 
-    const side = h('div', { class: 'analysis-side' }, ladders);
-    const top = h('div', { class: 'analysis-top' }, h('div', {}, cands), side);
-    this.body.replaceChildren(summary, top, this.curvesBox, resBox, view);
+    const side = h('aside', { class: 'analysis-side', 'aria-label': 'suspects and guided experiments' });
+    const main = h('div', { class: 'analysis-main' }, this.curvesBox, resBox, view);
+    this.body.replaceChildren(summary, h('div', { class: 'analysis-work' }, side, main));
     this.guided = new GuidedRunner(side, this.ctx, this.info.rig);
+    side.append(cands);
     this.guided.init().then(() => {
       for (const [effect, card] of this.cards) card.querySelector('.cand-guided').replaceChildren(this.guided.offer(effect));
     }).catch((e) => showError(this.guided.status, e));
