@@ -187,10 +187,23 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
     m = arm_model(rig)
     rule = ""
     if structure == "auto":
-        ok = np.flatnonzero((short.coherence[:, 0] >= MIN_COHERENCE) & (short.f > 2 * short.resolution_hz))
-        if ok.size < 3:
+        # The phase tells an integrating free hub (±90°) from a motor's finite DC gain (0°/180°) only
+        # below an arm's first zero (its first hub-locked frequency, where the phase flips by 180°).
+        # The short segments' lines may all lie above it on a short record: look there in the fine
+        # lines first (below 0.8 of the rig file's first hub-locked frequency), else at the lowest
+        # coherent lines of the averaged spectrum.
+        sp_rule, ok = short, np.flatnonzero((short.coherence[:, 0] >= MIN_COHERENCE)
+                                            & (short.f > 2 * short.resolution_hz))
+        if m is not None:
+            f_zero = math.sqrt(max(float(np.min(np.linalg.eigvals(np.linalg.solve(m.Mqq, m.K)).real)), 0.0)) / (2 * math.pi)
+            fine = np.flatnonzero((long_.coherence[:, 0] >= MIN_COHERENCE) & (long_.f > 1.5 * long_.resolution_hz)
+                                  & (long_.f < 0.8 * f_zero))
+            if fine.size >= 2:
+                sp_rule, ok = long_, fine
+        if ok.size < 2:
             raise IdentifyError("theta_dot", f"{ok.size} coherent frequencies", "the sweep excited nothing coherent")
-        ph = float(np.degrees(np.angle(np.mean(short.H[ok[:3], 0] / np.abs(short.H[ok[:3], 0])))))
+        Hr = sp_rule.H[ok[:3], 0]
+        ph = float(np.degrees(np.angle(np.mean(Hr / np.abs(Hr)))))
         structure = "motor" if abs(ph) < 45 or abs(ph) > 135 else "arm"
         rule = (f"phase of theta_dot/torque at the lowest coherent lines is {ph:.0f}°: "
                 + ("a finite DC gain (back-EMF damping): the motor structure" if structure == "motor"

@@ -101,3 +101,14 @@ def test_arm_prbs_finds_the_hub_free_and_hub_locked_frequencies():
     ch = res["sweep"]["frf"]["channels"]
     assert set(ch) == {"theta_dot", "theta_rate", "eps1", "eps2", "eps3"}
     assert all(len(ch[c]["coherence"]) == len(res["sweep"]["frf"]["f_hz"]) for c in ch)
+
+
+def test_a_short_prbs_is_still_told_from_a_motor_below_the_arms_first_zero():
+    """10 s: the averaged spectrum's lowest coherent lines (~4 Hz) lie above the first hub-locked
+    frequency (2.08 Hz), where an arm's phase has flipped; the rule reads the fine lines below it."""
+    u = excitation(RIG, "prbs", 10.0, amplitude=0.25, seed=3, hold=0.002)
+    rec = simulate(RIG, u, 10.0, ["modal_damping:ratio=0.01"], seed=1)
+    fit = identify(RIG, rec)["sweep"]["fit"]
+    assert fit["structure"] == "arm", fit["structure_rule"]
+    f_free, _ = damped_truth(RIG, 0.01, "free")
+    assert [m["f_free_hz"] for m in fit["arm"]["modes"]][:2] == pytest.approx(f_free, rel=0.005)
