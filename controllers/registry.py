@@ -19,6 +19,8 @@ CONTROLLERS = (
     ("lqr-kalman", "flexible_arm", "controllers.lqg", "ArmLqgKalman", "steady-state discrete LQR + Kalman filter"),
     ("lqr-finite", "flexible_arm", "controllers.lqg", "ArmLqgFinite",
      "finite-horizon LQR (seed recursion, final weight S) + DARE observer"),
+    ("open-loop", "flexible_arm", "controllers.openloop", "ArmOpenLoop",
+     "open-loop torque programme (chirp, PRBS, pulses) with a weak centring spring, for identification"),
     ("computed-torque", "scara", "controllers.scara", "ComputedTorque",
      "computed torque: inverse dynamics + PD on the joint error"),
     ("pid", "scara", "controllers.scara", "JointPid", "independent-joint PID, gravity compensation on d3"),

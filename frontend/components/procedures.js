@@ -2,12 +2,12 @@
 // server can drive for it, and the run itself through the ordinary experiment routes
 // (POST /api/experiments, PUT …/setpoint, PUT …/gains, POST …/stop; docs/server.md).
 //
-// The server runs every experiment through a controller that closes the loop on θ; it has no
-// open-loop torque command. So:
+// Every experiment the server runs goes through a controller:
 //   free vibration — a PD step, then the release: the PD gains set to zero (forced past the
 //     stability check), so the motor gives no torque and the hub turns freely while the beam
 //     rings down (or, with the hub locked by a brake, zero torque while you tap the beam);
-//   sweep / PRBS   — cannot be driven (a sweep through a controller biases H₁): import one;
+//   sweep / PRBS   — the open-loop controller plays a PRBS or chirp on the torque, with only a weak
+//     centring spring fed back (low-passed out of the sweep's band, so H₁ stays unbiased);
 //   ramp           — slow back-and-forth moves under the LQR controller: the smooth, slow torque
 //     it applies is fitted like a ramp's (J_T θ̈ = τ − friction needs only τ and θ).
 
@@ -96,25 +96,40 @@ export const EXPERIMENTS = {
     title: 'Sweep / PRBS',
     identify: { method: 'sweep', structure: 'auto' },
     /** @param {CardOptions} o */
-    card() {
+    card(o) {
+      const prbs = h('input', { type: 'radio', name: 'signal', id: 'cz-sig-prbs', value: 'prbs', checked: true });
+      const chirp = h('input', { type: 'radio', name: 'signal', id: 'cz-sig-chirp', value: 'chirp' });
+      const prbsFields = [numberField('hold', 'Bit time', 0.002, 's', 'PRBS: the torque holds ±amplitude this long; short bits reach high frequencies')];
+      const chirpFields = [numberField('f0', 'From', 0.5, 'Hz', 'chirp: start frequency'),
+        numberField('f1', 'To', 40, 'Hz', 'chirp: end frequency (≤ half the sample rate)')];
+      const form = runForm(o, [numberField('amplitude', 'Amplitude', 0.25, 'N m', 'of the torque programme'),
+        numberField('duration', 'Duration', 20, 's', 'longer: more averages, a smoother FRF'),
+        ...prbsFields, ...chirpFields,
+        numberField('centre_bandwidth', 'Centring spring', 0.5, 'rad/s', 'a weak, low-passed PD that keeps the hub near θ = 0; 0: none (the hub drifts)')],
+      'Run sweep', [h('div', { class: 'row', role: 'radiogroup', 'aria-label': 'torque programme' },
+        prbs, h('label', { for: 'cz-sig-prbs' }, 'PRBS'), chirp, h('label', { for: 'cz-sig-chirp' }, 'chirp (swept sine)'))]);
+      const sync = () => {
+        for (const [fields, off] of [[prbsFields, !prbs.checked], [chirpFields, !chirp.checked]]) {
+          for (const f of fields) { f.hidden = off; f.querySelector('input').disabled = off; }
+        }
+      };
+      prbs.addEventListener('change', sync);
+      chirp.addEventListener('change', sync);
+      sync();
       return h('div', {},
         needs([
           ['gives', 'the frequency response torque → θ̇ and → each strain with coherence; a fitted transfer function (arm: J_T, hub-free poles, hub-locked zeros; motor: amplifier pole, two motor poles, the armature–tachometer resonance), its poles, zeros and fit'],
           ['hub', 'free (the arm), or the motor alone on the bench'],
-          ['loop', 'open: a PRBS or chirp on the torque command, nothing fed back'],
+          ['loop', 'open: a PRBS or chirp on the torque command; only a weak centring spring, low-passed out of the sweep\'s band, is fed back'],
           ['channels', 'torque, θ̇ (and θ for the encoder\'s rate); strains optional'],
-          ['the server drives', 'nothing: see below'],
+          ['the server drives', 'the open-loop controller: the torque programme from the first cycle, then rest; then it stops and identifies the session as a sweep'],
         ]),
-        h('p', { class: 'warning', id: 'cz-sweep-cannot' }, 'The lab server cannot drive this experiment: every experiment it runs goes through a controller that '
-          + 'closes the loop on θ, and it has no open-loop torque command. A sweep run through a controller gives a biased H₁ wherever the loop '
-          + 'feeds sensor noise back into the torque. Record the sweep open loop (the rig\'s DAQ, or the simulator) and import it below.'),
-        h('p', { class: 'help' }, 'A good excitation on the default rig: PRBS ±0.25 N m with a 2 ms hold for 20 s at 1 kHz. From the simulator:'),
-        h('pre', { class: 'recipe' }, `from plant.rig import load_rig
-from plant.simulate import simulate
-from plant.excitation import excitation
-rig = load_rig("flexarm-default")
-u = excitation(rig, "prbs", 20.0, amplitude=0.25, hold=0.002, seed=2)
-simulate(rig, u, 20.0, ["modal_damping:ratio=0.01"], seed=1).write_csv("prbs.csv")`));
+        h('p', { class: 'warning', id: 'cz-sweep-note' }, o.driver === 'sim'
+          ? 'The simulated hub turns freely; the centring spring (ω = 0.5 rad/s, well below the sweep) keeps it within a few tenths of a radian. '
+            + 'On the default rig PRBS ±0.25 N m with a 2 ms bit for 20 s gives the hub-free frequencies within 0.5 %.'
+          : 'Nothing but the weak centring spring holds the hub while the torque programme plays: make sure the arm may turn freely; the soft limits '
+            + 'stop the run and the E-stop (Esc) stays available. Start with a small amplitude.'),
+        form);
     },
   },
   ramp: {
@@ -130,7 +145,7 @@ simulate(rig, u, 20.0, ["modal_damping:ratio=0.01"], seed=1).write_csv("prbs.csv
           ['channels', 'torque and θ'],
           ['the server drives', 'LQR controller, 0.5 s at rest, then slow moves to +θ, −θ, +θ and back to 0 (one, two, two and one leg times); then it stops and identifies the session as a ramp'],
         ]),
-        h('p', { class: 'warning' }, 'The server cannot command an open-loop torque ramp, so this is a closed-loop substitute: the fit sees the controller\'s smooth, '
+        h('p', { class: 'warning' }, 'The server drives this ramp in closed loop, a substitute for the thesis\'s open-loop torque ramp: the fit sees the controller\'s smooth, '
           + 'slow torque, which needs only τ and θ to fit J_T θ̈ = τ − T_c sgn θ̇ − b θ̇ − τ₀. On the simulator with 0.05 N m Coulomb friction it gave '
           + 'J_T within 0.5 % and the Coulomb friction within 1 %; it is not the thesis\'s open-loop ramp. An open-loop ramp recorded elsewhere can be imported below.'),
         runForm(o, [numberField('theta', 'Amplitude θ', 0.8, 'rad', 'the moves go to ±θ'),
@@ -148,7 +163,7 @@ function abortError(reason) {
 /**
  * Run one procedure; resolves `done` to the recorded session and the identify options to use.
  * @param {import('../api.js').Api} api
- * @param {string} kind 'free' | 'ramp'
+ * @param {string} kind 'free' | 'sweep' | 'ramp'
  * @param {{rig: string, driver: string, driver_options?: object}} body
  * @param {Record<string, any>} v the card form's values
  * @param {{progress: (fraction: number|null, text: string) => void}} on
@@ -192,7 +207,7 @@ export function runProcedure(api, kind, body, v, on) {
 
   const done = (async () => {
     try {
-      const controller = kind === 'ramp' ? 'lqr' : 'pd';
+      const controller = { ramp: 'lqr', sweep: 'open-loop' }[kind] ?? 'pd';
       let identify;
       if (kind === 'free') {
         const tap = v.excitation === 'tap';
@@ -201,11 +216,20 @@ export function runProcedure(api, kind, body, v, on) {
       } else if (kind === 'ramp') {
         total = REST_S + 6 * (v.duration ?? 0) + 1.5;
         identify = { method: 'ramp' };
+      } else if (kind === 'sweep') {
+        total = (v.duration ?? 0) + 1.5;
+        identify = { method: 'sweep', structure: 'auto' };
       } else {
-        throw new Error(`the server cannot drive a ${kind} experiment: import a record instead`);
+        throw new Error(`unknown experiment ${kind}`);
       }
       on.progress(null, `starting ${controller} on ${body.rig} (${body.driver}) …`);
-      exp = await api.post('/api/experiments', { ...body, controller });
+      const start = { ...body, controller };
+      if (kind === 'sweep') {
+        // the programme, as the open-loop controller's gains (the server checks and names each one)
+        start.gains = Object.fromEntries(['signal', 'amplitude', 'duration', 'hold', 'f0', 'f1', 'centre_bandwidth']
+          .filter((k) => v[k] !== undefined).map((k) => [k, v[k]]));
+      }
+      exp = await api.post('/api/experiments', start);
       if (!exp.session_id) {
         await stop();
         throw new Error('this server does not record sessions (ARMLAB_RECORD_SESSIONS=false): nothing to identify');
@@ -224,6 +248,8 @@ export function runProcedure(api, kind, body, v, on) {
           await api.put(`/api/experiments/${exp.id}/gains`, ZERO_PD);
           ended = await hold(v.record_s, 'released (zero torque): recording the free vibration', true);
         }
+      } else if (kind === 'sweep') {
+        ended = await hold(v.duration + 0.5, `${v.signal === 'chirp' ? `chirp ${v.f0}–${v.f1} Hz` : 'PRBS'} ±${v.amplitude} N m on the torque; recording`, true);
       } else {
         await hold(REST_S, 'at rest');
         const T = v.duration;

@@ -1,12 +1,12 @@
 // Characterise page (issue 9): guided identification experiments on the selected rig (sim or
 // CAN), each recorded as a session and identified by the server (POST /api/identify/sessions/{id}):
-// free vibration, a sweep or PRBS (imported: the server cannot drive an open-loop torque), a
+// free vibration, a sweep or PRBS (the open-loop controller's torque programme), a
 // slow ramp in both directions. Shows the spectrum, the Bode plot with coherence, the mode
 // shapes against the model and the thesis's 25-trial tables, and the proposed rig-file diff
 // with "accept" into a new rig version. docs/dashboard.md, "Characterise".
 
 import { h, showError, clearError, progressBar, bytes } from '../components/feedback.js';
-import { identifySession, thesisShapes } from '../api.js';
+import { identifySession, rigVersions, thesisShapes } from '../api.js';
 import { IdResult } from '../components/idresults.js';
 import { RigFilePanel } from '../components/rigdiff.js';
 import { ThesisShapes } from '../components/thesis.js';
@@ -119,6 +119,7 @@ class CharacterisePage {
           + 'beside the thesis\'s theory and this rig\'s model at the same ξ = x/L. These are the thesis\'s arms, not the one on the bench.'),
         this.thesisBox, this.thesisErr)));
     this.rigPanel = new RigFilePanel(this.rigBox, ctx);
+    this.rigPanel.onAccepted = () => this.loadRigInfo(this.rig);
 
     this.rigSel.addEventListener('change', () => this.rigChanged());
     this.driverSel.addEventListener('change', () => { this.simOpts.hidden = this.driverSel.value !== 'sim'; this.renderCard(); });
@@ -149,10 +150,19 @@ class CharacterisePage {
     const rig = this.rig;
     if (!rig) return;
     clearError(this.rigErr);
-    this.rigInfo.textContent = `${rig.name}: ${rig.source ?? ''}`;
-    await Promise.all([this.loadThesis(rig.name), this.rigPanel.loadVersions(rig.name).then(() => {
-      if (this.rigPanel.versCaption) this.rigInfo.textContent = `${rig.name} (${rig.source}). ${this.rigPanel.versCaption.textContent}`;
-    })]);
+    await Promise.all([this.loadThesis(rig.name), this.loadRigInfo(rig)]);
+    if (!this.lastResult) await this.rigPanel.loadVersions(rig.name);
+  }
+
+  /** Which version of the rig file new experiments run on. */
+  async loadRigInfo(rig) {
+    if (!rig) return;
+    try {
+      const v = await rigVersions(this.api, rig.name);
+      this.rigInfo.textContent = v.current
+        ? `New experiments on ${rig.name} run on its accepted version ${v.current} (${v.versions.length} stored versions).`
+        : `${rig.name} (${rig.source ?? 'rig file'}): no accepted versions; experiments run on the rig file as loaded.`;
+    } catch (e) { showError(this.rigErr, e); }
   }
 
   async loadThesis(rig) {

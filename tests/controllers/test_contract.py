@@ -42,9 +42,9 @@ def _io(rig, rng):
 
 
 def test_names():
-    assert controller_names("flexible_arm") == ["pd", "lqr", "lqr-kalman", "lqr-finite"]
+    assert controller_names("flexible_arm") == ["pd", "lqr", "lqr-kalman", "lqr-finite", "open-loop"]
     assert controller_names("scara") == ["computed-torque", "pid"]
-    with pytest.raises(InputError, match="pd, lqr, lqr-kalman, lqr-finite"):
+    with pytest.raises(InputError, match="pd, lqr, lqr-kalman, lqr-finite, open-loop"):
         make_controller("mpc", ARM)
     with pytest.raises(InputError, match="is for a flexible_arm rig, not a scara rig; for scara use one of: "
                                          "computed-torque, pid"):
@@ -71,7 +71,7 @@ def test_step_clips_to_the_limits_and_reuses_its_buffers(name, rig):
             first = u
         assert np.all(np.abs(u) <= lim) and np.all(np.isfinite(u))
     est = ctl.estimate
-    if name == "pd":
+    if name in ("pd", "open-loop"):
         assert est is None
     else:
         assert est.shape == (6,) and est is ctl.estimate
