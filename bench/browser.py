@@ -69,6 +69,9 @@ def main() -> int:
     ap.add_argument("--gpu-compositing", action="store_true",
                     help="composite on SwiftShader in the GPU process (no --disable-gpu): as on a machine with a GPU, "
                          "the WebGL frame is not read back on the page's main thread")
+    ap.add_argument("--max-fps", type=int, default=None,
+                    help="the 3D view's frame cap (0: the display rate); default: the dashboard's own choice "
+                         "(10 with software WebGL, as here)")
     args = ap.parse_args()
     if not Path(CHROMIUM).exists():
         print(json.dumps({"error": f"{CHROMIUM} missing: apt-get install chromium"}))
@@ -98,9 +101,12 @@ def main() -> int:
             ctx = pw.chromium.launch_persistent_context(tempfile.mkdtemp(prefix="armlab-chromium-"),
                                                         executable_path=CHROMIUM, headless=True, args=flags,
                                                         viewport={"width": 1440, "height": 1000})
+            if args.max_fps is not None:
+                ctx.add_init_script(f"try {{ localStorage.setItem('armlab_3d_fps', '{int(args.max_fps)}') }} catch (e) {{}}")
             page = ctx.new_page()
             page.goto(f"{base}/?token={OP}")
             page.wait_for_selector("#exp-state[data-state=running]", timeout=30000)
+            frame_src = page.get_attribute(".view3d-frame", "src")
             if args.without_3d:
                 page.evaluate("document.querySelector('.view3d-frame').remove()")
             cdp = ctx.new_cdp_session(page)
@@ -138,6 +144,7 @@ def main() -> int:
             "messages_lost": lost,
             "view3d_frames_per_s": round((frames1 - frames0) / wall, 1),
             "with_3d": not args.without_3d,
+            "view3d_frame": frame_src,
             "gpu_compositing": args.gpu_compositing,
             "seconds": round(wall, 1),
             "chromium": version,

@@ -28,18 +28,27 @@ export class View3D {
     const detailId = `${sliderId}-detail`;
     this.detail = h('select', { id: detailId },
       h('option', { value: '1' }, 'full'), h('option', { value: '0.5' }, 'half'));
-    this.detail.value = localStorage.getItem('armlab_3d_detail') ?? (softwareWebGL() ? '0.5' : '1');
+    const software = softwareWebGL();
+    this.detail.value = localStorage.getItem('armlab_3d_detail') ?? (software ? '0.5' : '1');
+    const fpsId = `${sliderId}-fps`;
+    this.fps = h('select', { id: fpsId },
+      h('option', { value: '0' }, 'display'), h('option', { value: '30' }, '30/s'), h('option', { value: '15' }, '15/s'), h('option', { value: '10' }, '10/s'));
+    // software WebGL: each 3D frame is read back on this page's main thread; fewer frames keep it free
+    this.fps.value = localStorage.getItem('armlab_3d_fps') ?? (software ? '10' : '0');
     this.frame = h('iframe', { src: this.frameUrl(), title: '3D view: flexible arm (left) and SCARA (right)', class: 'view3d-frame' });
     this.el = h('section', { class: 'panel view3d', 'aria-label': '3D view' },
       h('div', { class: 'view3d-head' },
         h('h2', {}, opts.caption ?? '3D view'),
         h('label', { for: sliderId }, 'Beam deflection drawn'), this.slider, this.value,
-        h('label', { for: detailId, title: 'rendering resolution: half costs a quarter of the pixels' }, 'Detail'), this.detail),
+        h('label', { for: detailId, title: 'rendering resolution: half costs a quarter of the pixels' }, 'Detail'), this.detail,
+        h('label', { for: fpsId, title: 'frames drawn per second; without a GPU every frame costs this page\'s main thread' }, 'Frames'), this.fps),
       this.frame, this.sources, this.err);
-    this.detail.addEventListener('change', () => {
-      localStorage.setItem('armlab_3d_detail', this.detail.value);
-      this.frame.src = this.frameUrl();
-    });
+    for (const [sel, key] of [[this.detail, 'armlab_3d_detail'], [this.fps, 'armlab_3d_fps']]) {
+      sel.addEventListener('change', () => {
+        localStorage.setItem(key, sel.value);
+        this.frame.src = this.frameUrl();
+      });
+    }
     parent.append(this.el);
     this.frame.addEventListener('load', () => {
       try { ctx.armEstopKey(this.frame.contentWindow); } catch { /* not same-origin: the button still works */ }
@@ -49,9 +58,13 @@ export class View3D {
     this.connect();
   }
 
-  /** viser's page; `fixedDpr` below 1 renders fewer pixels (software WebGL reads every frame back). */
+  /** viser's page; `fixedDpr` below 1 renders fewer pixels, `maxFps` fewer frames (software WebGL reads every frame back). */
   frameUrl() {
-    return this.detail.value === '1' ? '/viser/' : `/viser/?fixedDpr=${this.detail.value}`;
+    const q = new URLSearchParams();
+    if (this.detail.value !== '1') q.set('fixedDpr', this.detail.value);
+    if (this.fps.value !== '0') q.set('maxFps', this.fps.value);
+    const s = q.toString();
+    return s ? `/viser/?${s}` : '/viser/';
   }
 
   connect() {

@@ -47,11 +47,43 @@ log = logging.getLogger(__name__)
 router = APIRouter(tags=["view3d"])
 
 
+# Injected first into viser's page: ``?maxFps=N`` caps the client's animation frames. Without a GPU,
+# Chromium reads every WebGL frame back on the embedding page's main thread (same origin: the same
+# thread), and viser's client draws at the display rate for 250 ms after each update, so a scene
+# moving at 30 Hz is read back 60 times a second; the dashboard asks for fewer frames when it finds
+# software WebGL (docs/dashboard.md, "Benchmark"). The callbacks of one capped frame run together,
+# with the host frame's timestamp, as requestAnimationFrame's do.
+_FPS_CAP = b"""<script>(function () {
+  var fps = Number(new URLSearchParams(location.search).get('maxFps'));
+  if (!(fps > 0 && fps < 240)) return;
+  var raf = window.requestAnimationFrame.bind(window), period = 1000 / fps;
+  var pending = new Map(), nextId = 1, armed = false, last = -1e9;
+  function pump(t) {
+    if (t - last < period - 2) { setTimeout(function () { raf(pump); }, Math.max(0, period - (t - last) - 8)); return; }
+    last = t; armed = false;
+    var cbs = Array.from(pending.values()); pending.clear();
+    for (var i = 0; i < cbs.length; i++) { try { cbs[i](t); } catch (e) { setTimeout(function () { throw e; }); } }
+  }
+  window.requestAnimationFrame = function (cb) {
+    var id = nextId++; pending.set(id, cb);
+    if (!armed) { armed = true; raf(pump); }
+    return id;
+  };
+  window.cancelAnimationFrame = function (id) { pending.delete(id); };
+  window.__armlabMaxFps = fps;
+})();</script>"""
+
+
 @lru_cache(maxsize=1)
 def _viser_page() -> bytes:
     import viser
 
-    return (Path(viser.__file__).resolve().parent / "client" / "build" / "index.html").read_bytes()
+    page = (Path(viser.__file__).resolve().parent / "client" / "build" / "index.html").read_bytes()
+    head = page.find(b"<head>")
+    if head < 0:
+        return page
+    at = head + len(b"<head>")
+    return page[:at] + _FPS_CAP + page[at:]
 
 
 def _view(request: Request | WebSocket) -> Any:

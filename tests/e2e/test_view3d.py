@@ -108,3 +108,38 @@ def test_viser_page_and_relay_need_the_token(server):
                  open_timeout=5, max_size=None) as ws:
         first = ws.recv(timeout=5)          # viser's scene state, relayed (msgpack, binary)
         assert isinstance(first, bytes) and len(first) > 0
+
+
+def test_the_frame_cap_limits_the_3d_views_animation_frames(server, page):
+    """Software WebGL (as here): the dashboard asks viser's page for 10 frames a second; the page's
+    injected cap delivers that many animation frames, and ``maxFps`` absent leaves the display rate."""
+    page.goto(server.url("/", OPERATOR))
+    frame = page.locator("iframe.view3d-frame")
+    frame.wait_for()
+    assert "maxFps=10" in frame.get_attribute("src")
+    fps_select = page.locator(".view3d-head select").nth(1)
+    assert fps_select.input_value() == "10"
+
+    count = """() => new Promise((resolve) => { let n = 0; const t0 = performance.now();
+        const tick = () => { n += 1; if (performance.now() - t0 < 2000) requestAnimationFrame(tick);
+                             else resolve(n / ((performance.now() - t0) / 1000)); };
+        requestAnimationFrame(tick); })"""
+    capped = page.context.new_page()
+    try:
+        capped.goto(server.url("/viser/?maxFps=10", OPERATOR))
+        assert capped.evaluate("window.__armlabMaxFps") == 10
+        capped.wait_for_timeout(5000)        # viser's client takes the main thread for seconds as it starts
+        rates = [capped.evaluate(count) for _ in range(2)]
+        assert all(r <= 11 for r in rates) and max(rates) >= 6, rates
+        capped.goto(server.url("/viser/", OPERATOR))
+        assert capped.evaluate("window.__armlabMaxFps === undefined")
+        capped.wait_for_timeout(5000)
+        assert max(capped.evaluate(count) for _ in range(2)) > 20
+    finally:
+        capped.close()
+    # choosing "display" reloads the frame without a cap
+    fps_select.select_option("0")
+    try:
+        wait_until(lambda: "maxFps" not in (frame.get_attribute("src") or ""), what="the frame reloaded uncapped")
+    finally:
+        page.evaluate("localStorage.removeItem('armlab_3d_fps')")     # later tests get the default again
