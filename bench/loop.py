@@ -11,8 +11,11 @@ nominal period| over every cycle of the loaded run; ``overruns`` — cycles whos
 work ended after the next deadline (loaded run); ``latency_p50_ms``,
 ``latency_p95_ms`` — from the start of the cycle that produced a sample to its
 arrival at a (fast) client, every sample of every fast client; ``baseline_p99_us``
-— the p99 period error with no clients and no recording. Extra keys say how
-the run went (scheduler, cycles, late > 1 ms, the slow client's lost messages).
+— the p99 period error with no clients and no recording; ``recording_p99_us`` —
+with the recording and no clients; ``clients_cost_p99`` — loaded over
+recording-only, − 1 (what the clients cost), ``clients_and_recording_cost_p99``
+— loaded over the baseline, − 1. Extra keys say how the run went (scheduler,
+cycles, late > 1 ms, the slow client's lost messages).
 
 Usage: ``python bench/loop.py [--seconds 60]``.
 """
@@ -147,7 +150,7 @@ async def fast_client(url: str, stop: asyncio.Event, latencies: list) -> None:
                 latencies.append(now - (t0 + np.asarray(msg["samples"]["t"])))
 
 
-def run_phase(base: str, port: int, seconds: float, clients: int, ticks_dir: Path) -> dict:
+def run_phase(base: str, port: int, seconds: float, clients: int, ticks_dir: Path, keep_errors: bool = False) -> dict:
     import httpx
 
     op = {"Authorization": f"Bearer {OPERATOR}"}
@@ -190,6 +193,8 @@ def run_phase(base: str, port: int, seconds: float, clients: int, ticks_dir: Pat
            "late_over_1ms": int((ticks[:, 3] > 1e-3).sum()),
            "p50_us": float(np.percentile(err_us, 50)), "p99_us": float(np.percentile(err_us, 99)),
            "p999_us": float(np.percentile(err_us, 99.9)), "max_us": float(err_us.max())}
+    if keep_errors:
+        out["errors_us"] = err_us
     if latencies:
         lat = np.concatenate(latencies) * 1e3
         out.update(latency_p50_ms=float(np.percentile(lat, 50)), latency_p95_ms=float(np.percentile(lat, 95)),
@@ -247,6 +252,8 @@ def main() -> int:
     try:
         baseline = with_server(tmp / "baseline", False,
                                lambda base, port, td: run_phase(base, port, args.seconds, 0, td))
+        recording = with_server(tmp / "recording", True,
+                                lambda base, port, td: run_phase(base, port, args.seconds, 0, td))
         loaded = with_server(tmp / "loaded", True,
                              lambda base, port, td: run_phase(base, port, args.seconds, args.clients, td))
     finally:
@@ -256,7 +263,10 @@ def main() -> int:
                baseline_p99_us=baseline["p99_us"])
     out.update(seconds=args.seconds, clients=args.clients, scheduler=loaded["scheduler"], cycles=loaded["cycles"],
                late_over_1ms_fraction=loaded["late_over_1ms"] / loaded["cycles"],
-               clients_cost_p99=loaded["p99_us"] / baseline["p99_us"] - 1.0 if baseline["p99_us"] else None,
+               # the same loop, recording, without the clients: what the clients alone cost
+               recording_p99_us=recording["p99_us"],
+               clients_cost_p99=loaded["p99_us"] / recording["p99_us"] - 1.0 if recording["p99_us"] else None,
+               clients_and_recording_cost_p99=loaded["p99_us"] / baseline["p99_us"] - 1.0 if baseline["p99_us"] else None,
                baseline_p50_us=baseline["p50_us"], baseline_p999_us=baseline["p999_us"],
                baseline_max_us=baseline["max_us"], baseline_overruns=baseline["overruns"],
                samples_received=loaded.get("samples_received"),

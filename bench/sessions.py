@@ -10,8 +10,12 @@ Three measurements, one JSON object on stdout (progress on stderr):
   committed per second from the first append to the end of ``close()``.
   PostgreSQL is 127.0.0.1:5432/test (``$ARMLAB_BENCH_DATABASE_URL``), in a
   scratch schema dropped afterwards; ``null`` with a note if it does not answer.
-* ``loop_p99_idle_us`` / ``loop_p99_recording_us``: p99 of the actual loop
-  period (µs) of a 1 kHz paced loop (sleep, then spin to each deadline) in a
+* ``loop_p99_idle_us`` / ``loop_p99_recording_us``: p99 of the period error
+  |period − 1 ms| (µs) of the real server's loop (bench/loop.py's server: the
+  loop process with the sim driver and the LQR controller, no clients) with
+  session recording off and on, runs alternating, every cycle pooled;
+  ``loop_recording_cost_p99`` is their ratio − 1.
+* ``paced_*``: the same question for a bare 1 kHz paced loop (sleep, then spin to each deadline) in a
   subprocess, stepping the simulated arm, under SCHED_FIFO where the OS
   grants it (as the server's loop process; ``--no-realtime`` to compare), in
   the server's layout: the loop
@@ -268,6 +272,31 @@ def _loop_via_ring(seconds: float, record: bool) -> dict:
     return out
 
 
+def server_loop_cost(seconds: float, rounds: int) -> dict:
+    """The real server's loop (bench/loop.py's server: uvicorn, the loop process, the sim driver,
+    no clients) with session recording off and on, alternating; p99 of |period − 1 ms| over every
+    cycle of each run, pooled."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_loop", ROOT / "bench" / "loop.py")
+    bl = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bl)
+    errs: dict[str, list] = {"idle": [], "recording": []}
+    runs: dict[str, list] = {"idle": [], "recording": []}
+    with tempfile.TemporaryDirectory(prefix="armlab-bench-srv-") as d:
+        for r in range(rounds):
+            for mode in ("idle", "recording"):
+                log(f"server loop: round {r + 1}/{rounds}, {mode}, {seconds:g} s")
+                out = bl.with_server(Path(d) / f"{mode}{r}", mode == "recording",
+                                     lambda base, port, td: bl.run_phase(base, port, seconds, 0, td, keep_errors=True))
+                errs[mode].append(out.pop("errors_us"))
+                runs[mode].append(round(out["p99_us"], 1))
+    pooled = {m: float(np.percentile(np.concatenate(v), 99)) for m, v in errs.items()}
+    return {"loop_p99_idle_us": round(pooled["idle"], 1), "loop_p99_recording_us": round(pooled["recording"], 1),
+            "loop_p99_runs_us": runs, "loop_server_seconds_each": seconds * rounds,
+            "loop_recording_cost_p99": round(pooled["recording"] / pooled["idle"] - 1, 4)}
+
+
 def loop_cost(seconds: float, rounds: int) -> dict:
     modes = ("idle", "recording", "same_process")
     periods: dict[str, list] = {m: [] for m in modes}
@@ -285,12 +314,14 @@ def loop_cost(seconds: float, rounds: int) -> dict:
     def p99(a):
         return round(float(np.percentile(a, 99)), 1)
 
-    out = {"loop_p99_idle_us": p99(p["idle"]), "loop_p99_recording_us": p99(p["recording"]),
-           "loop_p99_recording_same_process_us": p99(p["same_process"])}
+    out = {}
     for m in modes:
-        out[f"loop_p50_{m}_us"] = round(float(np.percentile(p[m], 50)), 1)
-        out[f"loop_period_error_p99_{m}_us"] = p99(np.abs(p[m] - 1000.0))
-    out.update(loop_seconds_each=seconds * rounds, loop_dropped_samples=dropped, loop_policy=sorted(policies))
+        out[f"paced_period_p99_{m}_us"] = p99(p[m])
+        out[f"paced_period_error_p99_{m}_us"] = p99(np.abs(p[m] - 1000.0))
+    idle = out["paced_period_error_p99_idle_us"]
+    out.update(paced_recording_cost_p99=round(out["paced_period_error_p99_recording_us"] / idle - 1, 4),
+               paced_recording_cost_p99_same_process=round(out["paced_period_error_p99_same_process_us"] / idle - 1, 4),
+               paced_seconds_each=seconds * rounds, paced_dropped_samples=dropped, paced_policy=sorted(policies))
     return out
 
 
@@ -400,8 +431,10 @@ def downloads(base: np.ndarray) -> dict:
 # --------------------------------------------------------------------------- main
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--loop-seconds", type=float, default=5.0, help="per run")
-    ap.add_argument("--loop-rounds", type=int, default=4, help="rounds of idle / recording / same-process runs")
+    ap.add_argument("--loop-seconds", type=float, default=15.0, help="per run of the server's loop")
+    ap.add_argument("--loop-rounds", type=int, default=2, help="rounds of idle / recording server runs")
+    ap.add_argument("--paced-seconds", type=float, default=5.0, help="per run of the paced loop")
+    ap.add_argument("--paced-rounds", type=int, default=4, help="rounds of idle / recording / same-process paced runs")
     ap.add_argument("--no-realtime", action="store_true", help="run the loop without SCHED_FIFO")
     ap.add_argument("--skip-postgres", action="store_true")
     args = ap.parse_args()
@@ -433,10 +466,8 @@ def main() -> None:
             log(f"postgres: {result['write_samples_per_s_postgres']} samples/s")
     if args.no_realtime:
         os.environ["ARMLAB_BENCH_REALTIME"] = "0"
-    result.update(loop_cost(args.loop_seconds, rounds=args.loop_rounds))
-    idle = result["loop_p99_idle_us"]
-    result["loop_recording_cost_p99"] = round(result["loop_p99_recording_us"] / idle - 1, 4)
-    result["loop_recording_cost_p99_same_process"] = round(result["loop_p99_recording_same_process_us"] / idle - 1, 4)
+    result.update(server_loop_cost(args.loop_seconds, rounds=args.loop_rounds))
+    result.update(loop_cost(args.paced_seconds, rounds=args.paced_rounds))
     result.update(downloads(base))
     result["goals"] = {"write_samples_per_s": 200_000, "loop_recording_cost_p99": 0.05, "download_s": 3.0,
                        "download_peak_mb": "independent of length (compare download_peak_mb_1min)"}
