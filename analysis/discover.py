@@ -306,8 +306,14 @@ def significant(cur, new, noise_floor, effect: str | None = None) -> bool:
             return True
     if last or new.cost > cur.cost:
         return False
+    # "Clearly above its noise" in the cost's own units: a channel's scale is its noise, or 0.1 % of
+    # its spread where the noise is smaller (analysis.data: errors below that are irrelevant). The
+    # encoder's quantisation floor is ~50× below that scale, and a 0.2 s prediction of θ never gets
+    # near it (the rate estimate's error integrates over the horizon): measured against it, a θ
+    # already predicted to 0.1 % of its spread looked "far above its noise", and a 7 g tip payload
+    # that tuned the predictor was added after a base tilt.
     per = np.broadcast_to(np.asarray(noise_floor, float), cur.cost_channels.shape)
-    above = cur.cost_channels > CHANNEL_MARGIN * np.maximum(per, 1e-12)
+    above = cur.cost_channels > CHANNEL_MARGIN * np.maximum(per, 1.0)
     gain_c = (cur.cost_channels - new.cost_channels) / np.maximum(cur.cost_channels, 1e-300)
     half_c = (cur.halves_channels - new.halves_channels) / np.maximum(cur.halves_channels, 1e-300)
     ok = above & (gain_c >= CHANNEL_GAIN) & (half_c.min(axis=0) >= CHANNEL_HALF_GAIN)
@@ -391,6 +397,7 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
             selected_next = None
         rnd += 1
     selected = _backward(engine, selected, ctx, noise_floor)
+    selected = _drop_collapsed(engine, selected, ctx, {f.sig.id: f for f in first})
     final = engine.evaluate([f.effect for f in selected], full=True) if selected else base_ev
     # the ladder with the final values: fit after each added effect, nominal first
     ladder = [("nominal", base_ev)]
@@ -542,6 +549,42 @@ def _backward(engine, selected: list[Fit], ctx, noise_floor) -> list[Fit]:
                 selected = rest
                 changed = True
                 break
+    return selected
+
+
+COLLAPSED_OF_ALONE = 0.05  # a joint value below 5 % of the effect's value alone …
+COLLAPSED_OF_PROBE = 0.1   # … and below 10 % of a clearly visible magnitude
+
+
+def _refit(engine, rest: list[Fit], ctx) -> list[Fit]:
+    if len(rest) > 1:
+        return _joint_refit(engine, rest, ctx)
+    # a local least-squares step from the joint value (not the secant from "absent": the
+    # nominal residual may be far from this valley)
+    return [finalize(refine(engine, [], _refit_start(engine, [], rest[0]), ctx, None), ctx)]
+
+
+def _drop_collapsed(engine, selected: list[Fit], ctx, alone: dict[str, Fit]) -> list[Fit]:
+    """Drop an effect whose jointly fitted size collapsed once the others came in.
+
+    Forward selection can take a stand-in first (an amplifier lag of 6.8 ms for a sensor delay of
+    7 ms); refitted with the real one it shrinks to nothing (44 µs), yet may still trim a sub-sample
+    mismatch of a record far above its noise and survive the backward pass. An effect at under 5 %
+    of its own value alone and under 10 % of a clearly visible size is not a finding.
+    """
+    while len(selected) > 1:
+        for i, f in enumerate(selected):
+            a = alone.get(f.sig.id)
+            if not f.sig.smooth or a is None:
+                continue
+            probe = np.maximum(np.abs(f.sig.probe(ctx)), 1e-300)
+            size = float(np.linalg.norm(np.asarray(f.vector) / probe))
+            size_alone = float(np.linalg.norm(np.asarray(a.vector) / probe))
+            if size < COLLAPSED_OF_PROBE and size < COLLAPSED_OF_ALONE * size_alone:
+                selected = _refit(engine, [g for j, g in enumerate(selected) if j != i], ctx)
+                break
+        else:
+            break
     return selected
 
 

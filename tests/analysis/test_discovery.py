@@ -246,3 +246,20 @@ def test_hidden_effect_under_the_lqr_controllers(controller, truth, param, value
     out = run(("lqr", controller), ARM, ctl, [truth], seed=71)
     assert out["verdict"][:1] == [effect]
     assert _param(out, effect, param) == pytest.approx(value, rel=0.25)
+
+
+def test_a_theta_already_within_its_relevance_floor_does_not_admit_a_second_effect():
+    """A base tilt under a wide sweep: after the tilt, θ is predicted to ~0.1 % of its spread; measured
+    against the encoder's quantisation (50× smaller) that looked 'far above its noise', and a 7 g tip
+    payload that only tuned the predictor was added (found by a randomised run, seed 813)."""
+    out = run(("tilt-relevance",), ARM, wide, ["base_tilt:angle=0.04889"], seed=813)
+    assert out["verdict"] == ["base_tilt"]
+    assert _param(out, "base_tilt", "angle") == pytest.approx(0.04889, rel=0.1)
+
+
+def test_a_stand_in_that_collapses_once_the_real_effect_is_in_is_dropped():
+    """A 7 ms sensor delay under smooth PD tracking: an amplifier lag of 6.8 ms explains most of it
+    alone and is added first; with the delay in, it shrinks to 44 µs. The verdict is the delay."""
+    out = run(("delay-standin",), ARM, smooth, ["sensor_delay:delay=0.007069"], seed=824)
+    assert out["verdict"] == ["sensor_delay"]
+    assert _param(out, "sensor_delay", "delay") == pytest.approx(0.007069, rel=0.05)
