@@ -37,13 +37,17 @@ def peak_frequency(x: np.ndarray, h: float, fmin: float = 0.5) -> float:
     return float(f[sel][np.argmax(p[sel])]) if sel.any() else float("nan")
 
 
-def peaks(x: np.ndarray, h: float, fmin: float, count: int = 3) -> list[float]:
-    """The ``count`` largest spectral peaks of x (n,) above ``fmin`` Hz, finely resolved.
+def peaks(x: np.ndarray, h: float, fmin: float, count: int = 3, fmax: float | None = None) -> list[float]:
+    """The ``count`` most prominent spectral peaks of x (n,) in [fmin, fmax] Hz, finely resolved.
 
     A Hann-windowed periodogram of the whole record (resolution 1/T) with
     quadratic interpolation of each peak: a lightly damped mode's frequency to
     a small fraction of a bin, which matters when a mode rings through tens of
-    cycles in every prediction window.
+    cycles in every prediction window. Peaks are ranked by how far they stand
+    above the spectrum around them (the median of log P within ±8 % in
+    frequency), not by height: a residual whose power rises towards Nyquist
+    (the tachometer's noise fed back through a stiff loop) would otherwise give
+    its top bins every time. The peaks returned are at least 5 % apart.
     """
     x = np.asarray(x, float).ravel()
     x = x - x.mean()
@@ -51,15 +55,26 @@ def peaks(x: np.ndarray, h: float, fmin: float, count: int = 3) -> list[float]:
     P = np.abs(np.fft.rfft(x * np.hanning(n))) ** 2
     f = np.fft.rfftfreq(n, h)
     lp = np.log(P + 1e-300)
-    cand = [i for i in range(2, len(P) - 2) if f[i] >= fmin and P[i] >= P[i - 1] and P[i] >= P[i + 1]
+    fmax = 0.45 / h if fmax is None else fmax
+    df = f[1] - f[0]
+    cand = [i for i in range(2, len(P) - 2) if fmin <= f[i] <= fmax and P[i] >= P[i - 1] and P[i] >= P[i + 1]
             and P[i] >= P[i - 2] and P[i] >= P[i + 2]]
-    cand.sort(key=lambda i: -P[i])
-    out = []
-    for i in cand[:count]:
+
+    def prominence(i: int) -> float:
+        w = max(4, int(0.08 * f[i] / df))
+        return float(lp[i] - np.median(lp[max(1, i - w):i + w + 1]))
+
+    cand.sort(key=lambda i: -prominence(i))
+    out: list[float] = []
+    for i in cand:
+        if len(out) == count:
+            break
         a, b, c = lp[i - 1], lp[i], lp[i + 1]
         den = a - 2 * b + c
         d = 0.5 * (a - c) / den if den != 0 else 0.0
-        out.append(float(f[i] + d * (f[1] - f[0])))
+        fi = float(f[i] + d * df)
+        if all(abs(fi - g) > 0.05 * g for g in out):
+            out.append(fi)
     return out
 
 

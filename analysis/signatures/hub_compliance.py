@@ -12,7 +12,10 @@ from plant.effects import Effect
 def evidence(ctx) -> dict:
     fam = ctx.family
     e = ctx.data.Y[fam.burn:, 1] - ctx.nominal.pred[fam.burn:, 1]
-    return {"peak_hz": peak_frequency(e[:, None], ctx.data.h, fmin=5.0)}
+    # the most prominent ringing above the beam's modes (the tachometer's noise rises towards Nyquist)
+    fmin = 1.2 * float(mode_frequencies(fam).max(initial=1.0))
+    found = peaks(e, ctx.data.h, fmin=fmin, count=1, fmax=0.4 / ctx.data.h)
+    return {"peak_hz": found[0] if found else peak_frequency(e[:, None], ctx.data.h, fmin=5.0)}
 
 
 def explain(fit: dict, ev: dict, ctx) -> str:
@@ -73,7 +76,7 @@ def _grid(ctx):
     ks = [k for k in np.geomspace(8.0, 8000.0, 10) if k <= k_max]
     e = ctx.data.Y[fam.burn:, 1] - ctx.nominal.pred[fam.burn:, 1]
     fmin = 1.2 * float(mode_frequencies(fam).max(initial=1.0))
-    for fp in peaks(e, ctx.data.h, fmin=fmin, count=3):
+    for fp in peaks(e, ctx.data.h, fmin=fmin, count=3, fmax=0.4 / ctx.data.h):
         k = _matching(ctx, fp)
         if k is not None:
             ks.append(k)

@@ -263,3 +263,13 @@ def test_a_stand_in_that_collapses_once_the_real_effect_is_in_is_dropped():
     out = run(("delay-standin",), ARM, smooth, ["sensor_delay:delay=0.007069"], seed=824)
     assert out["verdict"] == ["sensor_delay"]
     assert _param(out, "sensor_delay", "delay") == pytest.approx(0.007069, rel=0.05)
+
+
+@pytest.mark.parametrize("stiffness,gen,seed", [(249.4, "bang", 920), (317.8, "steps", 293)])
+def test_a_compliant_drive_under_a_stiff_loop_rings_above_the_tachometers_noise(stiffness, gen, seed):
+    """Under PD the θ̇ residual's power rises towards Nyquist (tachometer noise fed back); the rotor's
+    ringing (178 Hz at k = 249 N m/rad) is found by its prominence, not its height — the tallest bins
+    at 499 Hz once gave a start of k ≈ 1966 and the verdict went to backlash (randomised sweep)."""
+    out = run(("compliance-loop", seed), ARM, CONTROLLERS[gen], [f"hub_compliance:stiffness={stiffness}"], seed=seed)
+    assert out["verdict"] == ["hub_compliance"]
+    assert _param(out, "hub_compliance", "stiffness") == pytest.approx(stiffness, rel=0.05)
