@@ -398,6 +398,10 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
         rnd += 1
     selected = _backward(engine, selected, ctx, noise_floor)
     selected = _drop_collapsed(engine, selected, ctx, {f.sig.id: f for f in first})
+    # modes beyond the model come after the effects that change the physics in its band: a clearly
+    # rung third mode of a finer beam can remove more error than the hub's friction and be added
+    # first, but the friction is the finding (the ladder and the verdict follow this order)
+    selected = [f for f in selected if f.sig.id not in LAST_RESORT] + [f for f in selected if f.sig.id in LAST_RESORT]
     final = engine.evaluate([f.effect for f in selected], full=True) if selected else base_ev
     # the ladder with the final values: fit after each added effect, nominal first
     ladder = [("nominal", base_ev)]

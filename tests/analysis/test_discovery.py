@@ -273,3 +273,27 @@ def test_a_compliant_drive_under_a_stiff_loop_rings_above_the_tachometers_noise(
     out = run(("compliance-loop", seed), ARM, CONTROLLERS[gen], [f"hub_compliance:stiffness={stiffness}"], seed=seed)
     assert out["verdict"] == ["hub_compliance"]
     assert _param(out, "hub_compliance", "stiffness") == pytest.approx(stiffness, rel=0.05)
+
+
+def test_friction_in_a_finer_beam_under_lqr_is_named_before_its_higher_modes():
+    """The FE arm under LQR setpoint steps: the loop's torque transients ring its third mode, which
+    removes more error than the hub's Coulomb friction and was added first; the finding is the
+    friction, the modes beyond the model come after it (randomised sweep, seed 504)."""
+    from controllers import make_controller
+
+    ctl = make_controller("lqr", ARM)
+    levels = np.random.default_rng(504).uniform(-0.8, 0.8, 16)
+    first = [True]
+
+    def lqr_steps(k, t, y):
+        if first[0]:
+            ctl.reset(y)
+            first[0] = False
+        return ctl.step(y, np.array([levels[int(t / 1.5) % 16]]))
+
+    rec = FEArm(ARM).simulate(lqr_steps, 8.0, seed=504, coulomb=0.0372)
+    out = analyze(ARM, rec).to_json()
+    assert out["verdict"][0] == "hub_coulomb_friction"
+    assert set(out["verdict"]) <= {"hub_coulomb_friction", "extra_mode"}
+    assert _param(out, "hub_coulomb_friction", "torque") == pytest.approx(0.0372, rel=0.25)
+    assert [s["step"] for s in out["ladder"]][:2] == ["nominal", "hub_coulomb_friction"]
