@@ -353,17 +353,18 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     ctx = make_context(family, base_ev, windows_fn)
     prog(0.15, f"screening {len(sigs)} effects")
     first = _screen_round(engine, [], sigs, ctx, base_ev, FULL_FITS_FIRST, 0.15, 0.6)
-    alone = {f.sig.id: significant(base_ev, f.evaluation, noise_floor, f.sig.id) for f in first}
+    alone = {f.sig.id: significant(base_ev, f.evaluation, noise_floor, f.sig.id) and not negligible(f, ctx)
+             for f in first}
     priors = {f.sig.id: f.vector for f in first if not f.sig.smooth}
 
     selected: list[Fit] = []
     ladder = [("nominal", base_ev)]
     cur = base_ev
-    best = _pick(first, base_ev, noise_floor)
+    best = _pick(first, base_ev, noise_floor, ctx)
     remaining = [s for s in sigs]
     rnd = 1
     selected_next = None
-    while best is not None and significant(cur, best.evaluation, noise_floor, best.sig.id):
+    while best is not None and significant(cur, best.evaluation, noise_floor, best.sig.id) and not negligible(best, ctx):
         selected = selected_next if selected_next is not None else _joint_refit(engine, [*selected, best], ctx)
         remaining = [s for s in remaining if s.id != best.sig.id]
         cur = engine.evaluate([f.effect for f in selected], full=True)
@@ -390,7 +391,7 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
 
         engine.map(trial, fits[:FULL_FITS_LATER])
         fits.sort(key=lambda f: f.cost)
-        best = _pick(fits, cur, noise_floor)
+        best = _pick(fits, cur, noise_floor, ctx)
         if best is not None and best.sig.id in trials:
             selected_next = trials[best.sig.id]
         else:
@@ -412,11 +413,29 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     return Discovery(base_ev, first, alone, selected, ladder, final, noise_floor, engine.evaluations)
 
 
-def _pick(fits: list[Fit], cur, noise_floor: float) -> Fit | None:
+NEGLIGIBLE = 0.02   # of a clearly visible magnitude (each signature's probe)
+
+
+def negligible(f: Fit, ctx) -> bool:
+    """Is a fitted effect too small to be a finding, whatever the error it trims?
+
+    2 % of a clearly visible magnitude: 1 mN m of hub friction, 20 µs of delay, 20 mN m of SCARA
+    joint friction, a rigid drive (k > 15 000 N m/rad). A record predicted to 0.1 % of its spread can
+    still gain from such a value (a model mismatch of the prediction itself: computed torque on a
+    SCARA with nothing hidden gave "joint Coulomb friction 8 mN m").
+    """
+    if not f.sig.smooth:
+        return False
+    probe = np.maximum(np.abs(f.sig.probe(ctx)), 1e-300)
+    return float(np.linalg.norm(np.asarray(f.vector, float) / probe)) < NEGLIGIBLE
+
+
+def _pick(fits: list[Fit], cur, noise_floor: float, ctx=None) -> Fit | None:
     """The candidate to add next: the best significant one, last-resort effects only if alone."""
     if not fits:
         return None
-    sig = [f for f in fits if significant(cur, f.evaluation, noise_floor, f.sig.id)]
+    sig = [f for f in fits if significant(cur, f.evaluation, noise_floor, f.sig.id)
+           and (ctx is None or not negligible(f, ctx))]
     physical = [f for f in sig if f.sig.id not in LAST_RESORT]
     if physical:
         return physical[0]

@@ -297,3 +297,14 @@ def test_friction_in_a_finer_beam_under_lqr_is_named_before_its_higher_modes():
     assert set(out["verdict"]) <= {"hub_coulomb_friction", "extra_mode"}
     assert _param(out, "hub_coulomb_friction", "torque") == pytest.approx(0.0372, rel=0.25)
     assert [s["step"] for s in out["ladder"]][:2] == ["nominal", "hub_coulomb_friction"]
+
+
+def test_nothing_hidden_under_computed_torque_gives_an_empty_scara_verdict():
+    """Computed-torque setpoint steps on the SCARA, nothing hidden: the quill's prediction is already
+    within 0.2 % of its spread, and 8 mN m of 'joint Coulomb friction' trimmed it by half; an effect
+    under 2 % of a clearly visible size is not a finding (randomised sweep, seed 614)."""
+    from armlab.plant_cli import closed_loop
+
+    out = run(("scara-ct-none",), SCARA, closed_loop(SCARA, "closed-steps", "computed-torque", None, 614), seed=614)
+    assert out["verdict"] == []
+    assert not any(c["significant"] for c in out["candidates"])
