@@ -48,12 +48,8 @@ class AnalysisResult:
 
     # ----------------------------------------------------------------- contract
     def _channels(self, ev) -> dict:
-        fam, d = self.family, self.data
-        if ev.pred is None:  # a run kept without its series: its NRMSE was recorded
-            return {c: {"nrmse": round(float(v), 6), "fit_percent": round(100.0 * (1.0 - float(v)), 3)}
-                    for c, v in zip(d.outputs, ev.nrmse)}
-        s = slice(fam.burn, None)
-        return channel_metrics(d.Y[s], ev.pred[s], d.outputs)
+        return {c: {"nrmse": round(float(v), 6), "fit_percent": round(100.0 * (1.0 - float(v)), 3)}
+                for c, v in zip(self.data.outputs, ev.nrmse)}
 
     def _free_channels(self, ev) -> dict:
         fam, d = self.family, self.data

@@ -353,8 +353,7 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     ctx = make_context(family, base_ev, windows_fn)
     prog(0.15, f"screening {len(sigs)} effects")
     first = _screen_round(engine, [], sigs, ctx, base_ev, FULL_FITS_FIRST, 0.15, 0.6)
-    alone = {f.sig.id: significant(base_ev, f.evaluation, noise_floor, f.sig.id) and not negligible(f, ctx)
-             for f in first}
+    alone = {f.sig.id: _finding(base_ev, f, noise_floor, ctx) for f in first}
     priors = {f.sig.id: f.vector for f in first if not f.sig.smooth}
 
     selected: list[Fit] = []
@@ -364,7 +363,7 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     remaining = [s for s in sigs]
     rnd = 1
     selected_next = None
-    while best is not None and significant(cur, best.evaluation, noise_floor, best.sig.id) and not negligible(best, ctx):
+    while best is not None and _finding(cur, best, noise_floor, ctx):
         selected = selected_next if selected_next is not None else _joint_refit(engine, [*selected, best], ctx)
         remaining = [s for s in remaining if s.id != best.sig.id]
         cur = engine.evaluate([f.effect for f in selected], full=True)
@@ -416,6 +415,12 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
 NEGLIGIBLE = 0.02   # of a clearly visible magnitude (each signature's probe)
 
 
+def _size(f: Fit, ctx, vector=None) -> float:
+    """A smooth effect's fitted size in units of its clearly visible magnitude (its probe)."""
+    probe = np.maximum(np.abs(f.sig.probe(ctx)), 1e-300)
+    return float(np.linalg.norm(np.asarray(f.vector if vector is None else vector, float) / probe))
+
+
 def negligible(f: Fit, ctx) -> bool:
     """Is a fitted effect too small to be a finding, whatever the error it trims?
 
@@ -424,18 +429,19 @@ def negligible(f: Fit, ctx) -> bool:
     still gain from such a value (a model mismatch of the prediction itself: computed torque on a
     SCARA with nothing hidden gave "joint Coulomb friction 8 mN m").
     """
-    if not f.sig.smooth:
-        return False
-    probe = np.maximum(np.abs(f.sig.probe(ctx)), 1e-300)
-    return float(np.linalg.norm(np.asarray(f.vector, float) / probe)) < NEGLIGIBLE
+    return f.sig.smooth and _size(f, ctx) < NEGLIGIBLE
 
 
-def _pick(fits: list[Fit], cur, noise_floor: float, ctx=None) -> Fit | None:
-    """The candidate to add next: the best significant one, last-resort effects only if alone."""
+def _finding(cur, f: Fit, noise_floor, ctx) -> bool:
+    """Would adding ``f`` to the model ``cur`` be a finding: significant and not negligible?"""
+    return significant(cur, f.evaluation, noise_floor, f.sig.id) and not negligible(f, ctx)
+
+
+def _pick(fits: list[Fit], cur, noise_floor: float, ctx) -> Fit | None:
+    """The candidate to add next: the best finding, last-resort effects only if alone."""
     if not fits:
         return None
-    sig = [f for f in fits if significant(cur, f.evaluation, noise_floor, f.sig.id)
-           and (ctx is None or not negligible(f, ctx))]
+    sig = [f for f in fits if _finding(cur, f, noise_floor, ctx)]
     physical = [f for f in sig if f.sig.id not in LAST_RESORT]
     if physical:
         return physical[0]
@@ -552,6 +558,15 @@ def _joint_refit(engine, selected: list[Fit], ctx) -> list[Fit]:
     return out
 
 
+def _refit(engine, rest: list[Fit], ctx) -> list[Fit]:
+    """The remaining effects refitted (jointly, or the one alone) once another is dropped."""
+    if len(rest) > 1:
+        return _joint_refit(engine, rest, ctx)
+    # a local least-squares step from the joint value (not the secant from "absent": the
+    # nominal residual may be far from this valley)
+    return [finalize(refine(engine, [], _refit_start(engine, [], rest[0]), ctx, None), ctx)]
+
+
 def _backward(engine, selected: list[Fit], ctx, noise_floor) -> list[Fit]:
     """Drop any selected effect the others, refitted without it, make redundant.
 
@@ -565,8 +580,7 @@ def _backward(engine, selected: list[Fit], ctx, noise_floor) -> list[Fit]:
         full = engine.evaluate([f.effect for f in selected])
         for i, f in enumerate(selected):
             rest = [g for j, g in enumerate(selected) if j != i]
-            rest = _joint_refit(engine, rest, ctx) if len(rest) > 1 else [
-                finalize(refine(engine, [], _refit_start(engine, [], rest[0]), ctx, engine.evaluate([]).residual), ctx)]
+            rest = _refit(engine, rest, ctx)
             without = engine.evaluate([g.effect for g in rest])
             if not significant(without, full, noise_floor, f.sig.id):
                 selected = rest
@@ -577,14 +591,6 @@ def _backward(engine, selected: list[Fit], ctx, noise_floor) -> list[Fit]:
 
 COLLAPSED_OF_ALONE = 0.05  # a joint value below 5 % of the effect's value alone …
 COLLAPSED_OF_PROBE = 0.1   # … and below 10 % of a clearly visible magnitude
-
-
-def _refit(engine, rest: list[Fit], ctx) -> list[Fit]:
-    if len(rest) > 1:
-        return _joint_refit(engine, rest, ctx)
-    # a local least-squares step from the joint value (not the secant from "absent": the
-    # nominal residual may be far from this valley)
-    return [finalize(refine(engine, [], _refit_start(engine, [], rest[0]), ctx, None), ctx)]
 
 
 def _drop_collapsed(engine, selected: list[Fit], ctx, alone: dict[str, Fit]) -> list[Fit]:
@@ -600,10 +606,8 @@ def _drop_collapsed(engine, selected: list[Fit], ctx, alone: dict[str, Fit]) -> 
             a = alone.get(f.sig.id)
             if not f.sig.smooth or a is None:
                 continue
-            probe = np.maximum(np.abs(f.sig.probe(ctx)), 1e-300)
-            size = float(np.linalg.norm(np.asarray(f.vector) / probe))
-            size_alone = float(np.linalg.norm(np.asarray(a.vector) / probe))
-            if size < COLLAPSED_OF_PROBE and size < COLLAPSED_OF_ALONE * size_alone:
+            size = _size(f, ctx)
+            if size < COLLAPSED_OF_PROBE and size < COLLAPSED_OF_ALONE * _size(f, ctx, a.vector):
                 selected = _refit(engine, [g for j, g in enumerate(selected) if j != i], ctx)
                 break
         else:

@@ -20,7 +20,7 @@ n_y) the filter gain (filtered form, x̂(k|k) = x̂(k|k−1) + K(y − ŷ)).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -57,31 +57,26 @@ class Evaluation:
     states: np.ndarray
     truth: object
     pred_states: np.ndarray | None = None  # (n, n_x) the model's own (k-step) trajectory
-    nrmse: np.ndarray | None = None        # (n_y,) ‖y − ŷ‖/‖y − ȳ‖ over the scored samples
+    nrmse: np.ndarray | None = None        # (n_y,) ‖y − ŷ‖/‖y − ȳ‖ over the scored samples (inf: a flat channel)
 
     @property
     def light(self) -> bool:
         return self.pred is None
 
     def lightened(self) -> "Evaluation":
-        """The same without the time series (kept for decisions: costs and the residual)."""
-        return Evaluation(self.cost, self.cost_channels, self.cost_halves, self.residual, self.halves_channels,
-                          None, None, None, self.truth, None, self.nrmse)
+        """The same without the time series (kept for decisions: costs, the residual and the NRMSE)."""
+        return replace(self, pred=None, innov=None, states=None, pred_states=None)
 
     @classmethod
-    def from_errors(cls, r: np.ndarray, half: int, pred, innov, states, truth, pred_states=None,
-                    y: np.ndarray | None = None, scale: np.ndarray | None = None) -> "Evaluation":
-        """From normalised errors r (m, n_y) of the scored samples; ``half`` splits them in two.
-
-        With the scored measurements ``y`` and the ``scale`` that normalised r, the
-        per-channel NRMSE of MATLAB's ``compare`` is kept too.
-        """
-        nrmse = None
+    def from_errors(cls, r: np.ndarray, half: int, pred, innov, states, truth, pred_states,
+                    y: np.ndarray, scale: np.ndarray) -> "Evaluation":
+        """From normalised errors r = (y − ŷ)/scale (m, n_y) of the scored samples ``y``;
+        ``half`` splits them in two. Keeps the per-channel NRMSE of MATLAB's ``compare``."""
         if not np.all(np.isfinite(r)):  # a model that blows up on this record is infinitely wrong
             r = np.full_like(r, 1e150)
-        if y is not None and scale is not None:
-            den = np.sqrt(((y - y.mean(axis=0)) ** 2).sum(axis=0))
-            nrmse = np.sqrt((r * r).sum(axis=0)) * scale / np.maximum(den, 1e-300)
+        den = np.sqrt(((y - y.mean(axis=0)) ** 2).sum(axis=0))
+        with np.errstate(divide="ignore"):
+            nrmse = np.where(den > 0, np.sqrt((r * r).sum(axis=0)) * scale / den, np.inf)
         r2 = r * r
         ch = r2.mean(axis=0)
         hc = np.vstack([r2[:half].mean(axis=0), r2[half:].mean(axis=0)])

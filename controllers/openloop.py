@@ -1,7 +1,7 @@
 """Open-loop torque programmes for identification: a chirp, a PRBS, pulses (``open-loop``).
 
     τ[k] = clip(a · w[k] + c[k], ±peak_torque),
-    c    = F(s) · (kp (θ_ref − θ) − kd θ̇),   F(s) = 1 / (1 + s/ω_f)²,  ω_f = 5 ω_c
+    c    = F(s) · (kp (θ_ref − θ) + kd (θ̇_ref − θ̇)),   F(s) = 1 / (1 + s/ω_f)²,  ω_f = 5 ω_c
 
 w is one of ``plant.excitation``'s unit waveforms (the same sequences the
 offline simulation and the identification tests use), played once from the
@@ -29,8 +29,8 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from controllers.base import Controller, GainError, check_keys, positive
-from controllers.pd import pd_gains
+from controllers.base import Controller, GainError, check_keys, jsonable, positive
+from controllers.pd import ArmPd, pd_gains
 
 SIGNALS = ("chirp", "prbs", "pulses", "step", "zero")
 MAX_DURATION = 600.0   # s: the programme is one preallocated array (8 bytes a sample)
@@ -40,29 +40,27 @@ CENTRE_DAMPING = 1.0
 FILTER_RATIO = 5.0     # ω_f / ω_c
 
 
-class ArmOpenLoop(Controller):
-    """A torque programme plus a weak, low-passed centring PD on θ (``open-loop``)."""
+class ArmOpenLoop(ArmPd):
+    """A torque programme plus a weak, low-passed centring PD on θ (``open-loop``).
+
+    The centring term is :class:`ArmPd`'s law (its gains, measurement buffers and state
+    hand-over), passed through the two low-pass sections before the programme is added.
+    """
 
     name = "open-loop"
     kind = "flexible_arm"
 
     def __init__(self, rig, **gains: Any):
-        super().__init__(rig)
         from controllers.armmodel import arm_design_model
         from plant.excitation import excitation
 
         g = dict(DEFAULTS)
         g.update(gains)
-        self.settings = g
-        dm = arm_design_model(rig)
         wc = float(g["centre_bandwidth"])
-        self.kp, self.kd = pd_gains(dm.J_T, wc, CENTRE_DAMPING)
+        dm = arm_design_model(rig)
+        super().__init__(rig, *pd_gains(dm.J_T, wc, CENTRE_DAMPING))
+        self.settings = g
         self._a = 1.0 - math.exp(-FILTER_RATIO * wc * dm.h)     # exact discrete first-order section
-        self._h, self._umax, self._J = dm.h, dm.u_max, dm.J_T
-        self._y = np.zeros(dm.Y.shape[1])
-        self._eps = self._y[2:]
-        self._pinv = np.ascontiguousarray(dm.pinv)
-        self._q = np.zeros(dm.n_modes)
         shape = {"f0": g["f0"], "f1": g["f1"]} if g["signal"] == "chirp" else (
             {"hold": g["hold"]} if g["signal"] == "prbs" else {})
         prog = excitation(rig, g["signal"], g["duration"], g["amplitude"], seed=int(g["seed"]), **shape)
@@ -70,17 +68,14 @@ class ArmOpenLoop(Controller):
         self._prog = np.ascontiguousarray(prog, dtype=float)
         self.k = 0                       # samples of the programme played
         self.z1 = self.z2 = 0.0          # the centring torque through the two low-pass sections, N m
-        self.u = 0.0
-        self.setpoint = 0.0
 
     @property
     def playing(self) -> bool:
         return self.k < self._prog.shape[0]
 
     def step(self, y: np.ndarray, setpoint: np.ndarray) -> float:
-        sp = setpoint[0]
         a = self._a
-        self.z1 += a * (self.kp * (sp - y[0]) - self.kd * y[1] - self.z1)
+        self.z1 += a * (ArmPd.step(self, y, setpoint) - self.z1)   # the PD's (clipped) torque
         self.z2 += a * (self.z1 - self.z2)
         u = self.z2
         k = self.k
@@ -91,36 +86,21 @@ class ArmOpenLoop(Controller):
             u = self._umax
         elif u < -self._umax:
             u = -self._umax
-        self._y[:] = y
-        self.setpoint = sp
         self.u = u
         return u
 
-    @property
-    def q_measured(self) -> np.ndarray:
-        np.dot(self._pinv, self._eps, out=self._q)
-        return self._q
-
-    @property
-    def last_y(self) -> np.ndarray:
-        return self._y
-
     def reset(self, y: np.ndarray) -> None:
-        self._y[:] = y
+        super().reset(y)
         self.z1 = self.z2 = 0.0
 
     def transfer_state(self, old: Controller) -> None:
+        super().transfer_state(old)
         # the previous torque fades through the filter into the centring term: no jump
-        self.u = float(getattr(old, "u", 0.0))
         self.z1 = self.z2 = min(max(self.u, -self._umax), self._umax)
-        self.setpoint = float(getattr(old, "setpoint", 0.0))
-        y = getattr(old, "last_y", None)
-        if y is not None and getattr(old, "kind", None) == self.kind:
-            self._y[:] = y
 
     def centring_poles(self) -> np.ndarray:
         """Continuous poles (1/s) of the rigid hub J_T with the filtered centring PD."""
-        wf, J = FILTER_RATIO * self.settings["centre_bandwidth"], self._J
+        wf, J = FILTER_RATIO * self.settings["centre_bandwidth"], self.model.J_T
         if wf == 0.0:
             return np.zeros(2)
         # J s² (1 + s/ωf)² + kd s + kp = 0
@@ -130,8 +110,6 @@ class ArmOpenLoop(Controller):
         return np.roots(c)
 
     def gains(self) -> dict[str, Any]:
-        from controllers.base import jsonable
-
         return {"controller": self.name, **{k: v for k, v in self.settings.items() if k != "amplitude"},
                 "amplitude": self.amplitude, "kp": self.kp, "kd": self.kd,
                 "filter_rad_s": FILTER_RATIO * self.settings["centre_bandwidth"],
@@ -141,11 +119,8 @@ class ArmOpenLoop(Controller):
     def with_gains(self, gains: Mapping[str, Any], force: bool = False) -> "ArmOpenLoop":
         return ArmOpenLoop(self.rig, **validate_programme(self.rig, gains, self.settings))
 
-
-def _centre_gains(rig, bandwidth: float) -> tuple[float, float]:
-    from controllers.armmodel import arm_design_model
-
-    return pd_gains(arm_design_model(rig).J_T, bandwidth, CENTRE_DAMPING)
+    def with_weights(self, weights: Mapping[str, Any]) -> "ArmOpenLoop":
+        return Controller.with_weights(self, weights)
 
 
 def validate_programme(rig, gains: Mapping[str, Any], base: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -186,7 +161,7 @@ def validate_programme(rig, gains: Mapping[str, Any], base: Mapping[str, Any] | 
                                               f"frequency {nyq:g} Hz")
     if g["hold"] < rig.sampling.period:
         raise GainError("gains.hold", g["hold"], f"must be at least one sample period {rig.sampling.period:g} s")
-    if not math.isfinite(g["centre_bandwidth"]) or g["centre_bandwidth"] > 2 * math.pi * g["f0"]:
+    if g["centre_bandwidth"] > 2 * math.pi * g["f0"]:
         raise GainError("gains.centre_bandwidth", g["centre_bandwidth"],
                         f"must stay below the sweep's lowest frequency 2π f0 = {2 * math.pi * g['f0']:.3g} rad/s")
     return g

@@ -194,8 +194,8 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
         # coherent lines of the averaged spectrum.
         sp_rule, ok = short, np.flatnonzero((short.coherence[:, 0] >= MIN_COHERENCE)
                                             & (short.f > 2 * short.resolution_hz))
-        if m is not None:
-            f_zero = math.sqrt(max(float(np.min(np.linalg.eigvals(np.linalg.solve(m.Mqq, m.K)).real)), 0.0)) / (2 * math.pi)
+        if m.n_modes:
+            f_zero = float(corr.locked_frequencies(m)[0])
             fine = np.flatnonzero((long_.coherence[:, 0] >= MIN_COHERENCE) & (long_.f > 1.5 * long_.resolution_hz)
                                   & (long_.f < 0.8 * f_zero))
             if fine.size >= 2:

@@ -5,17 +5,22 @@ from __future__ import annotations
 import numpy as np
 
 from analysis.signatures.base import Signature, before_after, fmt
-from analysis.spectra import mode_frequencies, peak_frequency, peaks
+from analysis.spectra import mode_frequencies, peaks
 from plant.effects import Effect
 
 
-def evidence(ctx) -> dict:
+def _ringing(ctx, count: int) -> list[float]:
+    """The most prominent peaks (Hz) of the θ̇ residual above the beam's modes and below 0.4/h
+    (the tachometer's noise, fed back through a loop, rises towards Nyquist)."""
     fam = ctx.family
     e = ctx.data.Y[fam.burn:, 1] - ctx.nominal.pred[fam.burn:, 1]
-    # the most prominent ringing above the beam's modes (the tachometer's noise rises towards Nyquist)
     fmin = 1.2 * float(mode_frequencies(fam).max(initial=1.0))
-    found = peaks(e, ctx.data.h, fmin=fmin, count=1, fmax=0.4 / ctx.data.h)
-    return {"peak_hz": found[0] if found else peak_frequency(e[:, None], ctx.data.h, fmin=5.0)}
+    return peaks(e, ctx.data.h, fmin=fmin, count=count, fmax=0.4 / ctx.data.h)
+
+
+def evidence(ctx) -> dict:
+    found = _ringing(ctx, 1)
+    return {"peak_hz": found[0] if found else float("nan")}
 
 
 def explain(fit: dict, ev: dict, ctx) -> str:
@@ -23,7 +28,8 @@ def explain(fit: dict, ev: dict, ctx) -> str:
     c, sc = fit["vector"][0], fit["vector_sigma"][0] if fit["vector_sigma"] is not None else None
     sk = k * sc / c if sc is not None and c > 0 else None
     J = ctx.rig.motor.rotor_inertia_or_default(ctx.rig.hub.inertia)
-    return (f"The motor-side rate θ̇ rings at about {ev['peak_hz']:.0f} Hz, where the rigid-drive model has no mode, "
+    ring = f"at about {ev['peak_hz']:.0f} Hz" if np.isfinite(ev["peak_hz"]) else "above the beam's modes"
+    return (f"The motor-side rate θ̇ rings {ring}, where the rigid-drive model has no mode, "
             f"and the beam's strain responds to the torque later than the motor angle does: the rotor and the beam "
             f"clamp are joined by a spring, not rigidly. Fitted torsional stiffness k = {fmt(k, sk, 'N m/rad')} "
             f"(rotor inertia {J:.3g} kg m², so the rotor rings near {np.sqrt(k / J) / (2 * np.pi):.0f} Hz against the arm). "
@@ -69,14 +75,11 @@ def _grid(ctx):
     so the error is small only within ~1 % of the right stiffness: only a start
     derived from the measured ringing frequency lands in that valley.
     """
-    fam = ctx.family
     # stiffer than this puts the rotor mode beyond 80 % of Nyquist: not identifiable at this rate
     J = ctx.rig.motor.rotor_inertia_or_default(ctx.rig.hub.inertia)
     k_max = J * (2 * np.pi * 0.4 / ctx.data.h) ** 2
     ks = [k for k in np.geomspace(8.0, 8000.0, 10) if k <= k_max]
-    e = ctx.data.Y[fam.burn:, 1] - ctx.nominal.pred[fam.burn:, 1]
-    fmin = 1.2 * float(mode_frequencies(fam).max(initial=1.0))
-    for fp in peaks(e, ctx.data.h, fmin=fmin, count=3, fmax=0.4 / ctx.data.h):
+    for fp in _ringing(ctx, 3):
         k = _matching(ctx, fp)
         if k is not None:
             ks.append(k)

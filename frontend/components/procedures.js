@@ -147,7 +147,7 @@ export const EXPERIMENTS = {
         ]),
         h('p', { class: 'warning' }, 'The server drives this ramp in closed loop, a substitute for the thesis\'s open-loop torque ramp: the fit sees the controller\'s smooth, '
           + 'slow torque, which needs only τ and θ to fit J_T θ̈ = τ − T_c sgn θ̇ − b θ̇ − τ₀. On the simulator with 0.05 N m Coulomb friction it gave '
-          + 'J_T within 0.5 % and the Coulomb friction within 1 %; it is not the thesis\'s open-loop ramp. An open-loop ramp recorded elsewhere can be imported below.'),
+          + 'J_T within 0.5 % and the Coulomb friction within 1 %. An open-loop ramp recorded elsewhere can be imported below.'),
         runForm(o, [numberField('theta', 'Amplitude θ', 0.8, 'rad', 'the moves go to ±θ'),
           numberField('duration', 'Leg time', 4, 's', 'the run takes 6 × this + 0.5 s')], 'Run slow ramp'));
     },
@@ -215,21 +215,16 @@ export function runProcedure(api, kind, body, v, on) {
         identify = { method: 'free', hub: tap ? 'locked' : 'auto' };
       } else if (kind === 'ramp') {
         total = REST_S + 6 * (v.duration ?? 0) + 1.5;
-        identify = { method: 'ramp' };
+        identify = EXPERIMENTS.ramp.identify;
       } else if (kind === 'sweep') {
         total = (v.duration ?? 0) + 1.5;
-        identify = { method: 'sweep', structure: 'auto' };
+        identify = EXPERIMENTS.sweep.identify;
       } else {
         throw new Error(`unknown experiment ${kind}`);
       }
       on.progress(null, `starting ${controller} on ${body.rig} (${body.driver}) …`);
-      const start = { ...body, controller };
-      if (kind === 'sweep') {
-        // the programme, as the open-loop controller's gains (the server checks and names each one)
-        start.gains = Object.fromEntries(['signal', 'amplitude', 'duration', 'hold', 'f0', 'f1', 'centre_bandwidth']
-          .filter((k) => v[k] !== undefined).map((k) => [k, v[k]]));
-      }
-      exp = await api.post('/api/experiments', start);
+      // a sweep's card fields are the open-loop controller's gains (the server checks and names each one)
+      exp = await api.post('/api/experiments', kind === 'sweep' ? { ...body, controller, gains: v } : { ...body, controller });
       if (!exp.session_id) {
         await stop();
         throw new Error('this server does not record sessions (ARMLAB_RECORD_SESSIONS=false): nothing to identify');

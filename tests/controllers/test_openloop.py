@@ -12,6 +12,7 @@ import pytest
 from controllers import make_controller
 from plant.errors import InputError
 from plant.excitation import excitation
+from plant.flexarm.model import arm_model
 from plant.rig import load_rig
 from plant.simulate import simulate
 
@@ -63,7 +64,7 @@ def test_a_prbs_through_the_loop_identifies_the_hub_free_modes():
     f_free, _ = damped_truth(ARM, 0.01, "free")
     for m, ft in zip(modes, f_free):
         assert m["f_free_hz"] == pytest.approx(ft, rel=0.005)
-    assert res["sweep"]["fit"]["arm"]["J_T"] == pytest.approx(0.181935, rel=0.05)
+    assert res["sweep"]["fit"]["arm"]["J_T"] == pytest.approx(arm_model(ARM).J_T, rel=0.05)
 
 
 def test_switching_from_pd_to_the_programme_carries_the_torque_over():

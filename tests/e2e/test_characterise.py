@@ -64,6 +64,18 @@ def open_page(server, page):
     page.locator("#thesis-points").wait_for()          # the thesis's tables have loaded
 
 
+def refused_run(server, page, field: str, value: str, words: str) -> str:
+    """Type a value the server refuses into the card, run: its words appear beside the form and
+    nothing is left running. Returns the message."""
+    page.fill(f"#cz-{field}", value)
+    page.click("#cz-run")
+    err = page.locator("#cz-run-error")
+    wait_until(lambda: words in err.inner_text(), what=f"the refused {field} in words")
+    wait_until(lambda: not [e for e in server.ok("GET", "/api/experiments") if e["state"] in ("starting", "running")],
+               what="the refused run's experiment stopped")
+    return err.inner_text()
+
+
 def test_free_vibration_run_on_the_simulator(server, page):
     open_page(server, page)
     # the thesis's 25-trial tables: mean and spread per point beside the model
@@ -72,14 +84,8 @@ def test_free_vibration_run_on_the_simulator(server, page):
 
     # a refused step is reported beside the field the server names; nothing is left running
     page.fill("#cz-effects", "modal_damping:ratio=0.01")
-    page.fill("#cz-theta", "10")
-    page.click("#cz-run")
-    err = page.locator("#cz-run-error")
-    wait_until(lambda: "outside the hub-angle limits" in err.inner_text(), what="the refused step in words")
-    assert "theta = 10" in err.inner_text()
+    assert "theta = 10" in refused_run(server, page, "theta", "10", "outside the hub-angle limits")
     assert page.get_attribute("#cz-theta", "aria-invalid") == "true"
-    wait_until(lambda: not [e for e in server.ok("GET", "/api/experiments") if e["state"] in ("starting", "running")],
-               what="the refused run's experiment stopped")
 
     # the guided free vibration: step, release (zero torque), record, identify
     page.fill("#cz-theta", "0.3")
@@ -176,12 +182,7 @@ def test_sweep_run_on_the_simulator(server, page):
     assert page.is_hidden("#cz-f0") and page.is_visible("#cz-hold")      # PRBS: a bit time, no chirp band
     page.fill("#cz-effects", "modal_damping:ratio=0.01")
     # a refused programme: the server names the field, nothing is left running
-    page.fill("#cz-amplitude", "50")
-    page.click("#cz-run")
-    err = page.locator("#cz-run-error")
-    wait_until(lambda: "peak torque" in err.inner_text(), what="the refused amplitude in words")
-    assert "gains.amplitude = 50" in err.inner_text()
-    assert not [e for e in server.ok("GET", "/api/experiments") if e["state"] == "running"]
+    assert "gains.amplitude = 50" in refused_run(server, page, "amplitude", "50", "peak torque")
 
     page.fill("#cz-amplitude", "0.25")
     page.fill("#cz-duration", "10")
