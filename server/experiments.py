@@ -365,8 +365,6 @@ class ExperimentManager:
             except (ValueError, OSError):
                 pass
             await asyncio.to_thread(exp.proc.close, 5.0)
-        if not self.running():
-            self._pool.refill()
         if exp.ring is not None:
             ring, exp.ring = exp.ring, None
             ring.unlink()

@@ -314,11 +314,7 @@ class LoopProcess:
 
 
 class LoopPool:
-    """Keeps one spawned loop process warm, so starting an experiment is quick.
-
-    The spare taken by an experiment is replaced when no experiment runs (:meth:`refill`), not
-    while one does; a second experiment started meanwhile spawns its process cold.
-    """
+    """Keeps one spawned loop process warm, so starting an experiment is quick."""
 
     def __init__(self, warm: bool = True):
         self._warm = warm
@@ -348,17 +344,9 @@ class LoopPool:
             if p is not None:
                 p.close(0.1)
             p = LoopProcess()
-        return p
-
-    def refill(self) -> None:
-        """Warm the next spare, once nothing runs: a spare's start-up (imports, compiled kernels:
-        seconds of CPU) beside a running loop held the in-process CAN emulator's answers back for
-        several SYNCs in a row on a 2-vCPU VM (a served run ended with driver-timeout 3.5 s after
-        the spare was started, and never without it)."""
-        with self._lock:
-            needed = self._warm and not self._closed and self._spare is None
-        if needed:
+        if self._warm and not self._closed:
             self._refill()
+        return p
 
     def close(self) -> None:
         with self._lock:
