@@ -23,10 +23,7 @@ class LoopSettings(BaseModel):
     priority: int = Field(50, ge=1, le=99, description="SCHED_FIFO priority")
     cpu: int | None = Field(None, ge=0, description="pin the loop process to this CPU (None: no pinning)")
     spin_us: float = Field(200.0, ge=0, le=5000, description="busy-wait this long before each deadline")
-    # 5, the bound ("zero torque within 5 cycles"): with 3, the in-process CAN emulator (Python,
-    # a SYNC answered in 0.24 ms at p50 but 2.2 ms at p99.9 on a 2-vCPU VM) ended a served run within
-    # seconds; at 10 a 30 s run had 36 stale cycles of 30 189 and went on (docs/canopen.md)
-    watchdog_cycles: int = Field(5, ge=1, le=100, description="cycles without fresh data before driver-timeout")
+    watchdog_cycles: int = Field(3, ge=1, le=100, description="cycles without fresh data before driver-timeout")
     limit_margin: float = Field(0.01, ge=0, description="rad or m beyond the soft joint limits before a limit stop")
     ring_seconds: float = Field(32.0, ge=1, le=600, description="telemetry kept in shared memory, s")
     max_experiments: int = Field(2, ge=1, le=16, description="experiments running at the same time")

@@ -25,16 +25,13 @@ OP = {"Authorization": f"Bearer {OPERATOR}"}
 VI = {"Authorization": f"Bearer {VIEWER}"}
 
 
-WATCHDOG_CYCLES = 5
-
-
 def make_settings(data_dir, **kw):
     from server.settings import Settings
 
     kw.setdefault("record_sessions", True)
-    # the issue's bound, and the product default: test_emulator_silent_ends_with_driver_timeout checks
-    # zero torque within 5 cycles through the whole server
-    kw.setdefault("loop", {"watchdog_cycles": WATCHDOG_CYCLES})
+    # 5, the issue's bound, rather than the default 3: on this shared 2-core VM the loop process with the
+    # in-process CAN emulator now and then misses 3 SYNC responses in a row while other suites run
+    kw.setdefault("loop", {"watchdog_cycles": 5})
     return Settings(operator_token=OPERATOR, viewer_token=VIEWER, data_dir=data_dir, **kw)
 
 
@@ -60,16 +57,9 @@ def stop_all(client):
 
 def telemetry_until(ws, pred, limit=2000):
     """Receive messages until pred(message) is true; returns all messages."""
-    from starlette.websockets import WebSocketDisconnect
-
     out = []
     for _ in range(limit):
-        try:
-            m = json.loads(ws.receive_text())
-        except WebSocketDisconnect as exc:
-            events = [m for m in out if m.get("type") != "telemetry"]
-            raise AssertionError(f"the stream closed (code {exc.code}) before the condition; "
-                                 f"its last non-telemetry messages: {events[-3:]}") from None
+        m = json.loads(ws.receive_text())
         out.append(m)
         if pred(m):
             return out

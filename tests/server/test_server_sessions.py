@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from srvhelp import OP, VI, VIEWER, WATCHDOG_CYCLES, controllers, make_settings, need, start, stop_all, telemetry_until, tweaked_gains
+from srvhelp import OP, VI, VIEWER, controllers, make_settings, need, start, stop_all, telemetry_until, tweaked_gains
 
 need("sqlalchemy", "sqlalchemy")
 
@@ -95,5 +95,4 @@ def test_an_experiment_ending_in_its_first_cycles_is_still_recorded(client, chan
         time.sleep(0.05)
     assert exp["end_reason"] == "driver-timeout"
     info = wait_closed(client, exp["session_id"])
-    # the emulator answers 2 SYNCs, then the watchdog stops the run after WATCHDOG_CYCLES silent ones
-    assert info["end_reason"] == "driver-timeout" and 2 <= info["n_samples"] <= 2 + WATCHDOG_CYCLES + 3
+    assert info["end_reason"] == "driver-timeout" and 2 <= info["n_samples"] <= 10
