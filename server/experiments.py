@@ -365,6 +365,8 @@ class ExperimentManager:
             except (ValueError, OSError):
                 pass
             await asyncio.to_thread(exp.proc.close, 5.0)
+        if not self.running():   # warm the next spare now, not beside a running loop (LoopPool)
+            self._pool.refill()
         if exp.ring is not None:
             ring, exp.ring = exp.ring, None
             ring.unlink()

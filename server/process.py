@@ -27,6 +27,7 @@ import copy
 import copyreg
 import ctypes
 import gc
+import logging
 import multiprocessing as mp
 import os
 import signal
@@ -38,6 +39,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from server.settings import LoopSettings
+
+log = logging.getLogger(__name__)
 
 POLICIES = {0: "SCHED_OTHER", 1: "SCHED_FIFO", 2: "SCHED_RR"}
 
@@ -113,6 +116,7 @@ def loop_main(cmd_conn, evt_conn) -> None:
     warm_controllers()
     _warm_kernels()
     try:
+        evt_conn.send(("warm", {"pid": os.getpid()}))   # LoopProcess.ready() waits for this
         spec = cmd_conn.recv()
     except (EOFError, OSError):
         return
@@ -287,6 +291,7 @@ class LoopProcess:
         cmd_r.close()
         evt_w.close()
         self._lock = threading.Lock()
+        self._warm = False
 
     def send(self, obj: Any) -> None:
         """Send a spec or command; raises ``BrokenPipeError`` if the process is gone."""
@@ -296,6 +301,22 @@ class LoopProcess:
     @property
     def alive(self) -> bool:
         return self.proc.is_alive()
+
+    def ready(self, timeout: float) -> None:
+        """Wait until the process has imported and warmed everything (its first event).
+
+        Raises ``RuntimeError`` if it exits or does not get there in ``timeout`` s."""
+        if self._warm:
+            return
+        if not self.events.poll(timeout):
+            raise RuntimeError(f"the loop process did not warm up within {timeout:g} s")
+        try:
+            kind, _ = self.events.recv()
+        except (EOFError, OSError):
+            raise RuntimeError(f"the loop process exited while warming up (exit code {self.proc.exitcode})") from None
+        if kind != "warm":
+            raise RuntimeError(f"the loop process sent {kind!r} before it was warm")
+        self._warm = True
 
     def close(self, timeout: float = 5.0) -> None:
         """Let the process exit (it stops its experiment on EOF), then reap it."""
@@ -314,39 +335,72 @@ class LoopProcess:
 
 
 class LoopPool:
-    """Keeps one spawned loop process warm, so starting an experiment is quick."""
+    """Keeps one spawned loop process warm, so starting an experiment is quick.
 
-    def __init__(self, warm: bool = True):
+    The spare taken by an experiment is replaced once no experiment runs (:meth:`refill`), never
+    beside a running loop: a spare's start-up (imports, compiled kernels: seconds of CPU on both
+    cores) beside a running loop held a CAN device's answers back for several SYNCs in a row on a
+    2-vCPU machine. :meth:`take` waits for a spare that is still warming instead of spawning a
+    second process beside it.
+    """
+
+    def __init__(self, warm: bool = True, take_wait_s: float = 60.0):
         self._warm = warm
+        self._take_wait_s = take_wait_s
         self._spare: LoopProcess | None = None
+        self._warming: threading.Event | None = None   # set when the spawn under way has finished
         self._lock = threading.Lock()
         self._closed = False
         if warm:
             self._refill()
 
     def _refill(self) -> None:
+        with self._lock:
+            if self._closed or self._spare is not None or self._warming is not None:
+                return
+            done = self._warming = threading.Event()
+
         def spawn() -> None:
-            p = LoopProcess()
+            try:
+                p = LoopProcess()
+                p.ready(self._take_wait_s)
+            except Exception:   # the next take() spawns its own process and reports what fails
+                log.exception("warming a spare loop process failed")
+                p = None
             with self._lock:
-                if self._closed or self._spare is not None:
-                    extra = p
-                else:
-                    self._spare, extra = p, None
-            if extra is not None:
-                extra.close()
+                keep = p is not None and not self._closed and self._spare is None
+                if keep:
+                    self._spare = p
+                self._warming = None
+            done.set()
+            if p is not None and not keep:
+                p.close()
 
         threading.Thread(target=spawn, name="loop-spawner", daemon=True).start()
 
     def take(self) -> LoopProcess:
+        """A loop process waiting for its spec: the spare, the one still warming, or a new one."""
+        with self._lock:
+            warming = self._warming if self._spare is None else None
+        if warming is not None:
+            warming.wait(self._take_wait_s)
         with self._lock:
             p, self._spare = self._spare, None
         if p is None or not p.alive:
             if p is not None:
                 p.close(0.1)
             p = LoopProcess()
-        if self._warm and not self._closed:
-            self._refill()
+            try:
+                p.ready(self._take_wait_s)
+            except RuntimeError:
+                p.close(0.1)
+                raise
         return p
+
+    def refill(self) -> None:
+        """Warm the next spare; the manager calls it when no experiment runs."""
+        if self._warm:
+            self._refill()
 
     def close(self) -> None:
         with self._lock:
