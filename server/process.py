@@ -302,14 +302,16 @@ class LoopProcess:
     def alive(self) -> bool:
         return self.proc.is_alive()
 
-    def ready(self, timeout: float) -> None:
+    def ready(self, timeout: float) -> bool:
         """Wait until the process has imported and warmed everything (its first event).
 
-        Raises ``RuntimeError`` if it exits or does not get there in ``timeout`` s."""
+        True when it is warm, False when it is still warming after ``timeout`` s (it
+        then takes its spec when it gets there: the manager's start timeout covers
+        that); raises ``RuntimeError`` if the process exits meanwhile."""
         if self._warm:
-            return
+            return True
         if not self.events.poll(timeout):
-            raise RuntimeError(f"the loop process did not warm up within {timeout:g} s")
+            return False
         try:
             kind, _ = self.events.recv()
         except (EOFError, OSError):
@@ -317,6 +319,7 @@ class LoopProcess:
         if kind != "warm":
             raise RuntimeError(f"the loop process sent {kind!r} before it was warm")
         self._warm = True
+        return True
 
     def close(self, timeout: float = 5.0) -> None:
         """Let the process exit (it stops its experiment on EOF), then reap it."""
@@ -363,7 +366,7 @@ class LoopPool:
         def spawn() -> None:
             try:
                 p = LoopProcess()
-                p.ready(self._take_wait_s)
+                p.ready(max(300.0, self._take_wait_s))   # a cold numba cache on a loaded machine: minutes
             except Exception:   # the next take() spawns its own process and reports what fails
                 log.exception("warming a spare loop process failed")
                 p = None
