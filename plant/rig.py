@@ -23,10 +23,10 @@ from types import MappingProxyType
 from typing import Any, Mapping, Union
 
 from plant.errors import RigError
+from plant.flexarm.structure import AUTO, BOUNDARIES, MAX_MODES, choose_structure
 from plant.tomlio import dumps_toml
 
 KINDS = ("flexible_arm", "scara")
-BOUNDARIES = ("clamped-free", "pinned-free")
 
 # Datasheet rotor inertias (seed 001 appendix A, physics-notes §8), kg m²: used
 # to split the hub inertia into a motor side and a clamp side when a hidden
@@ -126,8 +126,15 @@ class ArmSensors:
 
 @dataclass(frozen=True)
 class ModelOptions:
+    """The nominal model's structure (``plant.flexarm.structure``): resolved, never "auto".
+
+    ``pinned`` names the keys the rig file fixed; the others were chosen by
+    ``choose_structure`` and are written back as left out.
+    """
+
     modes: int = 2
-    boundary: str = "clamped-free"
+    boundary: str = "pinned-free"
+    pinned: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -278,6 +285,8 @@ def _num(v: Any) -> bool:
 
 
 def _check(key: str, v: Any, kind: str, r: _Reader) -> Any:
+    if kind == "any":  # checked by the caller
+        return v
     if kind == "pos":
         if not _num(v) or v <= 0:
             raise r.fail(key, v, _RULES[kind])
@@ -363,16 +372,21 @@ def _parse_flexarm(r: _Reader) -> FlexArmRig:
         tach_noise=r.get("sensors", "tach_noise", "nonneg", 0.15),
         strain_noise=r.get("sensors", "strain_noise", "nonneg", 1.5e-6),
     )
-    modes = r.get("model", "modes", "posint", 2)
-    if modes > 10:
-        raise r.fail("model.modes", modes, "must be between 1 and 10")
-    boundary = r.get("model", "boundary", "str", "clamped-free")
-    if boundary not in BOUNDARIES:
-        raise r.fail("model.boundary", boundary, f"unknown boundary; must be one of {', '.join(map(repr, BOUNDARIES))}")
+    modes = r.get("model", "modes", "any", None)
+    if modes is not None and modes != AUTO:
+        modes = _check("model.modes", modes, "posint", r)
+        if modes > MAX_MODES:
+            raise r.fail("model.modes", modes, f"must be between 1 and {MAX_MODES}, or \"auto\"")
+    boundary = r.get("model", "boundary", "str", None)
+    if boundary is not None and boundary not in BOUNDARIES + (AUTO,):
+        raise r.fail("model.boundary", boundary,
+                     f"unknown boundary; must be one of {', '.join(map(repr, BOUNDARIES + (AUTO,)))}")
+    chosen = choose_structure(modes, boundary)
     sampling = Sampling(r.get("sampling", "rate", "pos", 1000.0))
     return FlexArmRig(
         name=r.get("rig", "name", "str"), arm=arm, hub=hub, tip=tip, motor=motor,
-        gauges=Gauges(positions), sensors=sensors, model=ModelOptions(modes, boundary),
+        gauges=Gauges(positions), sensors=sensors,
+        model=ModelOptions(chosen.modes, chosen.boundary, chosen.pinned),
         sampling=sampling, extras=_extras(r.doc, r.used | {"rig.kind"}),
     )
 
@@ -486,7 +500,10 @@ def rig_to_dict(rig: Rig) -> dict[str, Any]:
     doc: dict[str, Any] = {"rig": {"name": rig.name, "kind": rig.kind}}
     for f in fields(rig):
         v = getattr(rig, f.name)
-        if is_dataclass(v):
+        if isinstance(v, ModelOptions):  # only what the file pinned: the rest stays the reader's choice
+            if v.pinned:
+                doc["model"] = {k: getattr(v, k) for k in v.pinned}
+        elif is_dataclass(v):
             doc[f.name] = _section_dict(v)
     if isinstance(rig, ScaraRig) and rig.gravity != 9.81:
         doc["environment"] = {"gravity": rig.gravity}

@@ -59,7 +59,7 @@ def test_flexarm_default_has_the_spec_values():
                             friction_torque_max=0.0565, rotor_inertia=None, model="0643-33-004")
     assert r.gauges == Gauges(positions=(0.05, 0.25, 0.50))
     assert r.sensors == ArmSensors(encoder_counts=16384, tach_noise=0.15, strain_noise=1.5e-6)
-    assert r.model == ModelOptions(modes=2, boundary="clamped-free")
+    assert r.model == ModelOptions(modes=2, boundary="pinned-free")  # chosen: the file says "auto"
     assert r.sampling == Sampling(rate=1000.0)
     assert r.channels == ("torque", "theta", "theta_dot", "eps1", "eps2", "eps3")
     assert r.input_channels == ("torque",)
@@ -101,8 +101,16 @@ def _spec_blocks() -> dict[str, str]:
 
 @pytest.mark.parametrize("name", ["flexarm-default", "chula2-default"])
 def test_builtin_rig_equals_the_spec_document(name):
-    """The TOML printed in the spec and the shipped file describe the same rig, key for key."""
-    from_spec = loads_rig(_spec_blocks()[name])
+    """The TOML printed in the spec and the shipped file describe the same rig, key for key.
+
+    Except the nominal structure: the spec's block pins 2 clamped-free modes; the
+    shipped file leaves it to ``plant.flexarm.structure`` (issue 14), which picks
+    the exact hub-free (pinned-free) modes.
+    """
+    doc = tomllib.loads(_spec_blocks()[name])
+    if "model" in doc:
+        doc["model"] = {"modes": "auto", "boundary": "auto"}
+    from_spec = parse_rig(doc)
     shipped = load_rig(name)
     assert shipped == from_spec
     assert rig_to_dict(shipped) == rig_to_dict(from_spec)
@@ -347,7 +355,7 @@ def test_unreadable_files_are_rig_errors(tmp_path):
 
 def test_error_names_the_source_file(tmp_path):
     p = tmp_path / "arm.toml"
-    p.write_text(FLEX_TEXT.replace("modes = 2 ", "modes = 0 ", 1), encoding="utf-8")
+    p.write_text(FLEX_TEXT.replace('modes = "auto" ', "modes = 0 ", 1), encoding="utf-8")
     with pytest.raises(RigError) as ei:
         load_rig(p)
     assert str(ei.value).startswith(f"{p}: model.modes = 0: ")
@@ -462,3 +470,32 @@ def test_with_values_gives_a_valid_rig_or_a_rig_error(name, data):
     _check_valid(r2)
     sec, _, key = path.partition(".")
     assert rig_to_dict(r2)[sec][key] == value
+
+
+# --------------------------------------------------------------------------- nominal structure (issue 14)
+def test_structure_default_is_pinned_free_and_a_file_may_pin_it():
+    """Left out or "auto": 2 pinned-free modes; a value in the file is kept and marked pinned, and survives a dump."""
+    doc = tomllib.loads(FLEX_TEXT)
+    for model in ({}, {"modes": "auto", "boundary": "auto"}):
+        doc["model"] = model
+        r = parse_rig(doc)
+        assert (r.model.modes, r.model.boundary, r.model.pinned) == (2, "pinned-free", ())
+        assert "model" not in rig_to_dict(r) and loads_rig(dumps_rig(r)) == r
+    doc["model"] = {"boundary": "clamped-free"}
+    r = parse_rig(doc)
+    assert (r.model.modes, r.model.boundary, r.model.pinned) == (2, "clamped-free", ("boundary",))
+    assert rig_to_dict(r)["model"] == {"boundary": "clamped-free"} and loads_rig(dumps_rig(r)) == r
+    doc["model"] = {"modes": 4}
+    r = parse_rig(doc)
+    assert (r.model.modes, r.model.boundary, r.model.pinned) == (4, "pinned-free", ("modes",))
+    # a correction keeps the reader's choice a choice
+    assert with_values(r, {"tip.mass": 0.11}).model == r.model
+
+
+@pytest.mark.parametrize("model, key", [({"modes": "three"}, "model.modes"), ({"modes": 11}, "model.modes"),
+                                        ({"boundary": "free-free"}, "model.boundary")])
+def test_structure_bad_values_are_named(model, key):
+    doc = tomllib.loads(FLEX_TEXT)
+    doc["model"] = model
+    with pytest.raises(RigError, match=key):
+        parse_rig(doc)
