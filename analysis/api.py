@@ -29,6 +29,7 @@ from analysis.scara import ScaraFamily, torque_residual
 from analysis.signatures import SIGNATURES
 from analysis.signatures.base import window_torque
 from plant.effects import Effect, get_effect
+from plant.flexarm.structure import nominal_structure
 from plant.measurement import Record
 from plant.rig import FlexArmRig, Rig
 
@@ -217,9 +218,13 @@ SWITCH_RATIO = 0.5  # another structure must halve the error to replace the phys
 
 
 def _structures(rig: FlexArmRig) -> list[Nominal]:
-    """The physics default first (the rig's basis, consistent second order: physics-notes §1), then the rest."""
-    bases = [rig.model.boundary] + [b for b in ("pinned-free", "clamped-free") if b != rig.model.boundary]
-    return [Nominal(b, t) for b in bases for t in STRUCTURES]
+    """The physics default first (consistent second order: physics-notes §1), then the other terms.
+
+    The mode set is not searched here: it is the rig's nominal structure
+    (``plant.flexarm.structure``, the same for ``modes``, ``identify``, the
+    controllers and the simulated driver), so the commands agree on the model.
+    """
+    return [Nominal(nominal_structure(rig).boundary, t) for t in STRUCTURES]
 
 
 def _choose_structure(rig: FlexArmRig, data: Data, progress: Progress, effects: list[Effect] = (),

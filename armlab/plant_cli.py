@@ -40,12 +40,47 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.set_defaults(func=run_simulate)
 
 
-def run_modes(args: argparse.Namespace) -> int:
-    import numpy as np
+def modes_report(rig, n: int | None = None) -> dict:
+    """The model's frequencies beside the exact continuum's, hub free and hub locked (JSON-safe).
 
-    from plant.errors import InputError
-    from plant.flexarm.model import arm_model, system_frequencies_hz
+    ``frequencies_hz`` and ``beta_l`` are the mode set's own (hub locked for
+    clamped-free, hub free for pinned-free); ``system_frequencies_hz`` the
+    linearised model's with the hub free. ``hub_free`` and ``hub_locked`` put
+    each model value next to the exact root of the frequency equation
+    (``plant.flexarm.exact``) with the model's error in per cent.
+    """
+    from plant.flexarm.exact import exact_frequencies_hz
+    from plant.flexarm.model import arm_model, locked_frequencies_hz, system_frequencies_hz
     from plant.flexarm.strain import strain_inverse
+    from plant.flexarm.structure import nominal_structure
+
+    st = nominal_structure(rig)
+    n = st.modes if n is None else n
+    m = arm_model(rig, modes=n)
+    inv = strain_inverse(m.C_eps) if m.C_eps.shape[0] >= n else None
+
+    def side(model, hub):
+        exact = exact_frequencies_hz(rig, n, hub)
+        return {"model_hz": [float(f) for f in model], "exact_hz": [float(f) for f in exact],
+                "error_percent": [float(100.0 * (a / b - 1.0)) for a, b in zip(model, exact)]}
+
+    sysf = system_frequencies_hz(m)
+    return {
+        "rig": rig.name,
+        "boundary": rig.model.boundary,
+        "modes": n,
+        "structure": {"modes": st.modes, "boundary": st.boundary, "pinned": list(st.pinned), "reason": st.reason},
+        "frequencies_hz": [float(f) for f in m.clamped_frequencies_hz()],
+        "beta_l": [float(b) for b in m.modes.beta],
+        "system_frequencies_hz": [float(f) for f in sysf],
+        "hub_free": side(sysf, "free"),
+        "hub_locked": side(locked_frequencies_hz(m), "locked"),
+        "strain_condition_number": None if inv is None else inv.cond,
+    }
+
+
+def run_modes(args: argparse.Namespace) -> int:
+    from plant.errors import InputError
     from plant.rig import load_rig
 
     rig = load_rig(args.rig)
@@ -54,31 +89,25 @@ def run_modes(args: argparse.Namespace) -> int:
     n = rig.model.modes if args.modes is None else args.modes
     if not 1 <= n <= 10:
         raise InputError(f"--modes = {n}: must be between 1 and 10")
-    m = arm_model(rig, modes=n)
-    inv = strain_inverse(m.C_eps) if m.C_eps.shape[0] >= n else None
-    out = {
-        "rig": rig.name,
-        "boundary": rig.model.boundary,
-        "modes": n,
-        "frequencies_hz": [float(f) for f in m.clamped_frequencies_hz()],
-        "beta_l": [float(b) for b in m.modes.beta],
-        "system_frequencies_hz": [float(f) for f in system_frequencies_hz(m)],
-        "strain_condition_number": None if inv is None else inv.cond,
-    }
+    out = modes_report(rig, n)
     if args.json:
         json.dump(out, sys.stdout)
         sys.stdout.write("\n")
         return 0
     locked = "hub locked" if rig.model.boundary == "clamped-free" else "hub inertia in the BCs"
     print(f"{rig.name}: {n} {rig.model.boundary} modes ({locked})")
-    print(f"{'mode':>4}  {'βL':>10}  {'f (Hz)':>10}  {'hub-free f (Hz)':>16}")
-    sysf = out["system_frequencies_hz"]
+    print(f"structure: {out['structure']['reason']}")
+    print(f"{'mode':>4}  {'βL':>10}  {'hub-free model':>14}  {'exact':>10}  {'error':>9}  "
+          f"{'hub-locked model':>16}  {'exact':>10}  {'error':>9}")
+    fr, lk = out["hub_free"], out["hub_locked"]
     for i in range(n):
-        print(f"{i + 1:>4}  {out['beta_l'][i]:>10.6f}  {out['frequencies_hz'][i]:>10.4f}  "
-              f"{sysf[i] if i < len(sysf) else float('nan'):>16.4f}")
-    if inv is not None:
-        print(f"strain → q condition number: {inv.cond:.3g}")
-    del np
+        print(f"{i + 1:>4}  {out['beta_l'][i]:>10.6f}  {fr['model_hz'][i]:>11.4f} Hz  {fr['exact_hz'][i]:>7.4f} Hz"
+              f"  {fr['error_percent'][i]:>+8.4f}%  {lk['model_hz'][i]:>13.4f} Hz  {lk['exact_hz'][i]:>7.4f} Hz"
+              f"  {lk['error_percent'][i]:>+8.4f}%")
+    print("exact: the continuum's frequency equation with hub inertia, tip mass and tip inertia "
+          "(physics-notes (2.3), (2.4)); hub free is how the torque-driven arm rings")
+    if out["strain_condition_number"] is not None:
+        print(f"strain → q condition number: {out['strain_condition_number']:.3g}")
     return 0
 
 

@@ -282,3 +282,12 @@ def system_frequencies_hz(m: ArmModel) -> np.ndarray:
     lam = np.linalg.eigvals(np.linalg.solve(m.ML, m.KL))
     lam = np.sort(lam.real[lam.real > 1e-9 * max(1.0, np.max(np.abs(lam.real)))])
     return np.sqrt(lam) / (2 * np.pi)
+
+
+def locked_frequencies_hz(m: ArmModel) -> np.ndarray:
+    """Flexible-mode frequencies of the model with the hub locked (θ ≡ 0), Hz: eigenvalues of (K, M_qq).
+
+    Exact for the clamped-free mode set; a Ritz value (from above) for the pinned-free set.
+    """
+    lam = np.linalg.eigvals(np.linalg.solve(m.Mqq, m.K))
+    return np.sqrt(np.maximum(np.sort(lam.real), 0.0)) / (2 * np.pi)

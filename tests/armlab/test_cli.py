@@ -54,41 +54,60 @@ def rig_file(tmp_path):
 
 
 # --------------------------------------------------------------------------- modes
+# References: the spec's and physics-notes §2's numbers (the exact hub-free 9.423, 25.145, 49.599 Hz;
+# the hub-locked 2.08, 15.2, 45.2 Hz; 2 clamped-free modes give 25.72 Hz), not our code.
 def test_modes_json(capsys):
     code, out, err = run(capsys, "modes", "--rig", "flexarm-default", "--json")
     assert code == 0
     assert len(out.strip().splitlines()) == 1  # one JSON object
     d = json.loads(out)
     assert isinstance(d, dict)
+    # the default structure (issue 14): 2 pinned-free modes, the exact hub-free modes
+    assert d["rig"] == "flexarm-default" and d["modes"] == 2 and d["boundary"] == "pinned-free"
+    assert d["structure"]["pinned"] == [] and "pinned-free" in d["structure"]["reason"]
+    assert d["frequencies_hz"] == pytest.approx([9.423, 25.145], abs=1e-3)
+    assert d["beta_l"] == pytest.approx([3.3097, 5.4066], abs=1e-4)
+    assert d["system_frequencies_hz"] == pytest.approx([9.4232, 25.1454], abs=1e-4)
+    fr, lk = d["hub_free"], d["hub_locked"]
+    assert fr["exact_hz"] == pytest.approx([9.4232, 25.1454], abs=1e-4)
+    assert max(abs(e) for e in fr["error_percent"]) < 1e-4
+    assert lk["exact_hz"] == pytest.approx([2.0794, 15.205], abs=1e-3)
+    # the pinned-free set's hub-locked values are Ritz values: above the exact ones
+    assert all(e > 0 for e in lk["error_percent"])
+    assert lk["error_percent"] == pytest.approx([100 * (m / x - 1) for m, x in zip(lk["model_hz"], lk["exact_hz"])])
+
+
+def test_modes_clamped_free_pinned_by_the_file_shows_its_error(capsys, rig_file):
+    p = rig_file("flexarm-default", **{'boundary = "auto"': 'boundary = "clamped-free"'})
+    code, out, _ = run(capsys, "modes", "--rig", str(p), "--json")
+    assert code == 0
+    d = json.loads(out)
+    assert d["boundary"] == "clamped-free" and d["structure"]["pinned"] == ["boundary"]
     assert d["frequencies_hz"] == pytest.approx([2.08, 15.2], abs=0.01)
     assert d["beta_l"] == pytest.approx([1.5548, 4.2043], abs=1e-4)
     f1, f2 = d["system_frequencies_hz"]  # the spec's values, to their printed digits
     assert f1 == pytest.approx(9.430, abs=5e-4) and f2 == pytest.approx(25.72, abs=5e-3)
-    assert d["rig"] == "flexarm-default" and d["modes"] == 2 and d["boundary"] == "clamped-free"
+    assert d["hub_free"]["exact_hz"] == pytest.approx([9.4232, 25.1454], abs=1e-4)
+    assert d["hub_free"]["error_percent"][1] == pytest.approx(100 * (25.723 / 25.1454 - 1), abs=0.01)
+    assert max(abs(e) for e in d["hub_locked"]["error_percent"]) < 1e-4  # exact for a braked hub
 
 
-def test_modes_three(capsys):
+def test_modes_three(capsys, rig_file):
     code, out, _ = run(capsys, "modes", "--rig", "flexarm-default", "--json", "--modes", "3")
     assert code == 0
     d = json.loads(out)
     assert len(d["frequencies_hz"]) == len(d["beta_l"]) == len(d["system_frequencies_hz"]) == 3
-    assert d["frequencies_hz"] == pytest.approx([2.08, 15.2, 45.2], abs=0.05)
-    assert d["beta_l"] == pytest.approx([1.555, 4.204, 7.249], abs=1e-3)  # spec §1
-    assert d["system_frequencies_hz"][2] == pytest.approx(49.69, abs=0.01)
-    # the hub-locked modes do not depend on how many are asked for
-    code, out2, _ = run(capsys, "modes", "--rig", "flexarm-default", "--json")
-    assert json.loads(out2)["beta_l"] == pytest.approx(d["beta_l"][:2], rel=1e-12)
-
-
-def test_modes_pinned_free_are_the_exact_hub_free_frequencies(capsys, rig_file):
-    """Hub inertia in the BCs: the mode set's own frequencies are the spec's exact 9.423, 25.145, 49.599 Hz."""
-    p = rig_file("flexarm-default", **{'boundary = "clamped-free"': 'boundary = "pinned-free"'})
-    code, out, _ = run(capsys, "modes", "--rig", str(p), "--json", "--modes", "3")
-    assert code == 0
-    d = json.loads(out)
-    assert d["boundary"] == "pinned-free"
     assert d["frequencies_hz"] == pytest.approx([9.423, 25.145, 49.599], abs=1e-3)
     assert d["system_frequencies_hz"] == pytest.approx(d["frequencies_hz"], rel=1e-9)
+    assert d["hub_free"]["exact_hz"][2] == pytest.approx(49.5986, abs=1e-4)
+    # the mode set does not depend on how many are asked for
+    code, out2, _ = run(capsys, "modes", "--rig", "flexarm-default", "--json")
+    assert json.loads(out2)["beta_l"] == pytest.approx(d["beta_l"][:2], rel=1e-12)
+    p = rig_file("flexarm-default", **{'boundary = "auto"': 'boundary = "clamped-free"'})
+    _, out3, _ = run(capsys, "modes", "--rig", str(p), "--json", "--modes", "3")
+    d3 = json.loads(out3)
+    assert d3["beta_l"] == pytest.approx([1.555, 4.204, 7.249], abs=1e-3)  # spec §1
+    assert d3["system_frequencies_hz"][2] == pytest.approx(49.69, abs=0.01)
 
 
 def test_modes_text_table_matches_the_json(capsys):
@@ -97,14 +116,18 @@ def test_modes_text_table_matches_the_json(capsys):
     code, out, _ = run(capsys, "modes", "--rig", "flexarm-default")
     assert code == 0
     lines = out.strip().splitlines()
-    assert "clamped-free" in lines[0]
-    assert "βL" in lines[1] and "f (Hz)" in lines[1] and "hub-free" in lines[1]
-    rows = [ln.split() for ln in lines[2:4]]
+    assert "pinned-free" in lines[0] and lines[1].startswith("structure:")
+    assert "βL" in lines[2] and "hub-free model" in lines[2] and "exact" in lines[2] and "hub-locked" in lines[2]
+    rows = [ln.replace("Hz", "").replace("%", "").split() for ln in lines[3:5]]
     for i, row in enumerate(rows):
         assert int(row[0]) == i + 1
         assert float(row[1]) == pytest.approx(d["beta_l"][i], abs=1e-6)
-        assert float(row[2]) == pytest.approx(d["frequencies_hz"][i], abs=1e-4)
-        assert float(row[3]) == pytest.approx(d["system_frequencies_hz"][i], abs=1e-4)
+        assert float(row[2]) == pytest.approx(d["hub_free"]["model_hz"][i], abs=1e-4)
+        assert float(row[3]) == pytest.approx(d["hub_free"]["exact_hz"][i], abs=1e-4)
+        assert float(row[4]) == pytest.approx(d["hub_free"]["error_percent"][i], abs=1e-4)
+        assert float(row[5]) == pytest.approx(d["hub_locked"]["model_hz"][i], abs=1e-4)
+        assert float(row[6]) == pytest.approx(d["hub_locked"]["exact_hz"][i], abs=1e-4)
+        assert float(row[7]) == pytest.approx(d["hub_locked"]["error_percent"][i], abs=1e-4)
     assert not out.lstrip().startswith("{")
 
 
@@ -322,7 +345,7 @@ def test_console_script(tmp_path):
     ok = subprocess.run([exe, "modes", "--rig", "flexarm-default", "--json"], capture_output=True, text=True,
                         env=env, timeout=120, cwd=tmp_path)
     assert ok.returncode == 0, ok.stderr
-    assert json.loads(ok.stdout)["beta_l"] == pytest.approx([1.5548, 4.2043], abs=1e-4)
+    assert json.loads(ok.stdout)["beta_l"] == pytest.approx([3.3097, 5.4066], abs=1e-4)  # pinned-free: the default
     bad = subprocess.run([exe, "modes", "--rig", "chula2-default"], capture_output=True, text=True,
                          env=env, timeout=120, cwd=tmp_path)
     assert bad.returncode == 2 and bad.stdout == ""
