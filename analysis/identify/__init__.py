@@ -120,9 +120,16 @@ def identify(rig: Rig, rec: Record, method: str = "auto", hub: str = "auto", str
     else:
         section, obs, effects, warnings = methods.run_ramp(rig, rec)
     pred = corrections.predict(rig, obs)
+    nominal = corrections.nominal_values(rig, obs)
+    # "model" is the rig file's exact value (the continuum's frequency equation), the reference of the
+    # corrections; "nominal" the assumed-modes model's, with its own error against the exact
     comparison = [{"quantity": o.label, "kind": o.kind, "mode": o.mode or None, "unit": o.unit, "measured": o.value,
-                   "sd": o.sd, "model": p, "error_percent": 100.0 * (o.value / p - 1.0) if np.isfinite(p) else None,
-                   "source": o.source} for o, p in zip(obs, pred)]
+                   "sd": o.sd, "sigma": o.sigma, "model": p,
+                   "error_percent": 100.0 * (o.value / p - 1.0) if np.isfinite(p) else None,
+                   "z": (o.value - p) / o.sigma if np.isfinite(p) else None,
+                   "nominal": q if np.isfinite(q) else None,
+                   "nominal_error_percent": 100.0 * (q / p - 1.0) if np.isfinite(p) and np.isfinite(q) else None,
+                   "source": o.source} for o, p, q in zip(obs, pred, nominal)]
     fixes = corrections.propose(rig, obs)
     fixes["effects"] = effects
     out = {"rig": rig.name, "rig_digest": rig_digest(rig), "method": chosen, "method_reason": reason,

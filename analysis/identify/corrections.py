@@ -2,9 +2,12 @@
 
 Each identified quantity is an :class:`Observation` with a standard deviation:
 a hub-free or hub-locked natural frequency of a model mode, or the rigid
-inertia J_T. The rig file's model predicts each one (``plant.flexarm.model``:
-hub free, the eigenvalues of (K_L, M_L) (1.9); hub locked, those of
-(K, M_qq); J_T of (1.5)), and the misfit is
+inertia J_T. The rig file predicts each one *exactly* — the frequencies are
+the roots of the continuum's frequency equation with hub inertia, tip mass
+and tip inertia, hub free or locked (``plant.flexarm.exact``, physics-notes
+(2.3)–(2.4)), not an assumed-modes model's Ritz values, whose truncation
+error (+2.3 % on the second hub-free mode with 2 clamped-free modes) would
+otherwise be proposed as a rig correction; J_T is (1.5) — and the misfit is
 
     χ² = Σ ((prediction − measured)/σ)²,  σ² = sd² + (floor · measured)²,
 
@@ -89,9 +92,44 @@ def locked_frequencies(m: ArmModel) -> np.ndarray:
     return np.sqrt(np.maximum(np.sort(np.real(eigvals(m.K, m.Mqq))), 0.0)) / (2 * math.pi)
 
 
+def exact_frequencies(rig: FlexArmRig, n: int, hub: str) -> np.ndarray:
+    """The continuum's first ``n`` flexible frequencies, Hz, hub ``free`` or ``locked``.
+
+    The roots of the frequency equation with hub inertia, tip mass and tip
+    inertia (``plant.flexarm.exact``): the reference the corrections are fitted
+    against, so that the truncation of an assumed-modes basis is never read as
+    a wrong rig file.
+    """
+    from plant.flexarm.exact import exact_frequencies_hz
+
+    return exact_frequencies_hz(rig, max(1, n), "free" if hub == "free" else "locked")
+
+
 def predict(rig: FlexArmRig, obs: list[Observation], m: ArmModel | None = None) -> np.ndarray:
-    """The rig file's model's value of each observation (nan where the model has no such mode)."""
-    m = arm_model(rig) if m is None else m
+    """The rig file's exact value of each observation: frequencies from the frequency equation, J_T of (1.5).
+
+    ``m`` is not used (kept for callers that pass the nominal model): the
+    prediction is the continuum's, converged in the number of modes.
+    """
+    del m
+    n = max([o.mode for o in obs if o.kind != "J_T"] or [0])
+    ff = exact_frequencies(rig, n, "free") if any(o.kind == "f_free" for o in obs) else np.zeros(0)
+    fl = exact_frequencies(rig, n, "locked") if any(o.kind == "f_locked" for o in obs) else np.zeros(0)
+    a, L = rig.arm, rig.arm.length
+    J_T = rig.hub.inertia + a.rho_a * L**3 / 3 + rig.tip.mass * L**2 + rig.tip.inertia
+    out = []
+    for o in obs:
+        if o.kind == "J_T":
+            out.append(J_T)
+        else:
+            f = ff if o.kind == "f_free" else fl
+            out.append(f[o.mode - 1] if 1 <= o.mode <= len(f) else math.nan)
+    return np.array(out, float)
+
+
+def nominal_values(rig: FlexArmRig, obs: list[Observation]) -> np.ndarray:
+    """The nominal assumed-modes model's value of each observation (nan beyond its modes), to show beside the exact."""
+    m = arm_model(rig)
     ff, fl = free_frequencies(m), locked_frequencies(m)
     out = []
     for o in obs:

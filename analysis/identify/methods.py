@@ -29,7 +29,7 @@ HUB_SNR = 10.0  # θ̇ rings this far (amplitude ratio) above its noise: the hub
 
 
 # --------------------------------------------------------------------------- free vibration
-def _hub_state(rec: Record, spec, hub: str, m) -> tuple[str, str]:
+def _hub_state(rec: Record, spec, hub: str, rig: FlexArmRig) -> tuple[str, str]:
     if hub != "auto":
         return hub, "as requested"
     best = max(spec.modes, key=lambda md: md.best().snr_db)
@@ -46,8 +46,8 @@ def _hub_state(rec: Record, spec, hub: str, m) -> tuple[str, str]:
             return "free", f"the hub rate rings with the strongest mode ({snr:.0f}× its noise)"
         return "locked", f"the hub rate does not ring with the strongest mode ({snr:.1f}× its noise < {HUB_SNR:g})"
     f = np.array([md.fit.f_n for md in spec.modes])
-    d = {h_: np.nanmin(np.abs(np.log(f[:, None] / model_modes(m, h_)[0][None, :])), axis=1).sum()
-         for h_ in ("free", "locked")}
+    d = {h_: np.nanmin(np.abs(np.log(f[:, None] / corr.exact_frequencies(rig, len(f) + 1, h_)[None, :])),
+                       axis=1).sum() for h_ in ("free", "locked")}
     h_ = min(d, key=d.get)
     return h_, "no theta_dot column: the model's frequency set nearest the peaks"
 
@@ -58,10 +58,13 @@ def run_free(rig: FlexArmRig, rec: Record, hub: str = "auto", max_modes: int = 6
     spec = free_spectrum(rec.t, rec.matrix(names), names, rec["torque"] if "torque" in rec else None,
                          max_modes=max_modes)
     m = arm_model(rig)
-    hub, hub_reason = _hub_state(rec, spec, hub, m)
+    hub, hub_reason = _hub_state(rec, spec, hub, rig)
     f_model, _ = model_modes(m, hub)
     f_meas = np.array([md.fit.f_n for md in spec.modes])
-    idx = match_modes(f_meas, f_model)
+    # measured modes are matched to, and judged against, the continuum's exact frequencies (converged in the
+    # number of modes); the nominal model's value stands beside them with its own error
+    f_exact = corr.exact_frequencies(rig, max(m.n_modes, len(f_meas)) + 1, hub)
+    idx = match_modes(f_meas, f_exact)
     warnings = []
     modes, obs = [], []
     kind = "f_free" if hub == "free" else "f_locked"
@@ -83,8 +86,11 @@ def run_free(rig: FlexArmRig, rec: Record, hub: str = "auto", max_modes: int = 6
             "zeta_log_decrement_ci95": b.decrement["sigma_ci"] / (2 * math.pi * fn),
             "log_decrement": b.decrement["delta"], "channel": b.channel, "snr_db": b.snr_db,
             "fit_seconds": md.fit.length * spec.h, "fit_rms_ratio": md.fit.rms_ratio,
-            "model_f_hz": None if j is None else float(f_model[j]),
-            "error_percent": None if j is None else 100.0 * (fn / f_model[j] - 1.0),
+            "model_f_hz": None if j is None or j >= len(f_model) else float(f_model[j]),
+            "exact_f_hz": None if j is None else float(f_exact[j]),
+            "model_error_percent": (None if j is None or j >= len(f_model)
+                                    else 100.0 * (f_model[j] / f_exact[j] - 1.0)),
+            "error_percent": None if j is None else 100.0 * (fn / f_exact[j] - 1.0),
             "channels": per,
             "decay": {"channel": b.channel, "t_s": b.decrement["t"], "amplitude": b.decrement["amplitude"],
                       "fit": b.decrement["line"]},
@@ -125,7 +131,9 @@ def run_free(rig: FlexArmRig, rec: Record, hub: str = "auto", max_modes: int = 6
                      "noise_floor_db": {c: float(db(norm * math.sqrt(nb[j]))) for j, c in enumerate(spec.names)},
                      "peaks_hz": [md.fit.f_n for md in spec.modes]},
         "modes": modes,
-        "model": {"hub": hub, "f_hz": f_model, "modes": rig.model.modes, "boundary": rig.model.boundary},
+        "model": {"hub": hub, "f_hz": f_model, "exact_hz": f_exact[:len(f_model)],
+                  "error_percent": 100.0 * (f_model / f_exact[:len(f_model)] - 1.0),
+                  "modes": rig.model.modes, "boundary": rig.model.boundary},
         "shapes": shapes(spec, m, hub, rig),
     }
     return section, obs, ([eff] if eff else []), warnings
@@ -195,7 +203,7 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
         sp_rule, ok = short, np.flatnonzero((short.coherence[:, 0] >= MIN_COHERENCE)
                                             & (short.f > 2 * short.resolution_hz))
         if m.n_modes:
-            f_zero = float(corr.locked_frequencies(m)[0])
+            f_zero = float(corr.exact_frequencies(rig, 1, "locked")[0])
             fine = np.flatnonzero((long_.coherence[:, 0] >= MIN_COHERENCE) & (long_.f > 1.5 * long_.resolution_hz)
                                   & (long_.f < 0.8 * f_zero))
             if fine.size >= 2:
@@ -244,18 +252,27 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
         fit["arm"] = {"J_T": J, "J_T_sd": J_sd, "model_J_T": m.J_T,
                       "viscous": J * math.exp(best.params[1]), "modes": []}
         obs.append(corr.Observation("J_T", J, J_sd, 0, "sweep"))
+        # matched to the continuum's exact modes (the nominal model's values stand beside them)
         f_free_model, _ = model_modes(m, "free")
         f_lock_model = corr.locked_frequencies(m)
+        f_free_exact = corr.exact_frequencies(rig, max(m.n_modes, best.structure.modes) + 1, "free")
+        f_lock_exact = corr.exact_frequencies(rig, max(m.n_modes, best.structure.modes) + 1, "locked")
         for k in range(best.structure.modes):
             fz, fz_sd = _derived(best, lambda p, k=k: best.structure.arm_modes(p)[k][0] / (2 * math.pi))
             fp, fp_sd = _derived(best, lambda p, k=k: best.structure.arm_modes(p)[k][2] / (2 * math.pi))
             q = best.structure.arm_modes(best.params)[k]
-            jf = match_modes(np.array([fp]), f_free_model)[0]
-            jl = match_modes(np.array([fz]), f_lock_model)[0]
+            jf = match_modes(np.array([fp]), f_free_exact)[0]
+            jl = match_modes(np.array([fz]), f_lock_exact)[0]
             fit["arm"]["modes"].append({"f_free_hz": fp, "f_free_sd_hz": fp_sd, "zeta_free": q[3],
                                         "f_locked_hz": fz, "f_locked_sd_hz": fz_sd, "zeta_locked": q[1],
                                         "model_mode_free": None if jf is None else jf + 1,
-                                        "model_mode_locked": None if jl is None else jl + 1})
+                                        "model_mode_locked": None if jl is None else jl + 1,
+                                        "exact_f_free_hz": None if jf is None else float(f_free_exact[jf]),
+                                        "exact_f_locked_hz": None if jl is None else float(f_lock_exact[jl]),
+                                        "model_f_free_hz": (None if jf is None or jf >= len(f_free_model)
+                                                            else float(f_free_model[jf])),
+                                        "model_f_locked_hz": (None if jl is None or jl >= len(f_lock_model)
+                                                              else float(f_lock_model[jl]))})
             if jf is not None:
                 obs.append(corr.Observation("f_free", fp, fp_sd, jf + 1, "sweep"))
             if jl is not None:
@@ -264,6 +281,12 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
                "frf": _frf_json(sp, names, model, resp), "fit": fit}
     warn = [f"the fit sits at the bound of {', '.join(fit['at_bounds'])}: outside what the sweep resolves"] \
         if fit["at_bounds"] else []
+    if fit["fit_percent"] < 0.0:
+        # the fitted response misses the measured one by more than the response itself: its poles, zeros
+        # and J_T are not identified, so they must not be read as rig-file errors
+        warn.append(f"the transfer-function fit does not describe the measured response (fit {fit['fit_percent']:.0f} %, "
+                    f"{fit['rms_deg']:.0f}° rms): its frequencies and J_T are not compared with the rig file")
+        obs = []
     return section, obs, [], warn
 
 
@@ -272,7 +295,7 @@ def run_ramp(rig: FlexArmRig, rec: Record):
     require_columns(rec, ["torque", "theta"], "a ramp fit (torque and the hub angle theta)")
     m = arm_model(rig)
     # the lowest frequency the arm could ring at, with margin for a wrong rig file (see ramp.py)
-    f1 = 0.8 * float(corr.locked_frequencies(m)[0]) if m.n_modes else None
+    f1 = 0.8 * float(corr.exact_frequencies(rig, 1, "locked")[0])
     fit = ramp_fit(rec.t, rec["torque"], rec["theta"], f1)
     params = {p: {"value": float(v), "ci95": float(c), "unit": u} for p, v, c, u in zip(PARAMS, fit.values, fit.ci95, UNITS)}
     J, J_ci = fit.get("J_T")

@@ -27,8 +27,13 @@ N = 20000  # 20 s at 1 kHz
 
 
 def damped_truth(rig: FlexArmRig, ratio: float, hub: str) -> tuple[np.ndarray, np.ndarray]:
-    """(f_n Hz, ζ) of the simulator's damped linear arm, ascending."""
-    m = arm_model(rig)
+    """(f_n Hz, ζ) of the simulator's damped linear arm, ascending.
+
+    Hub locked: the simulator's arm is the braked rig (``braked``), whose hub
+    inertia puts its modes on the clamped-free ones: the clamped-free model of
+    ``rig`` is that system (to 1e-6), whatever the nominal mode set.
+    """
+    m = arm_model(rig) if hub == "free" else arm_model(rig, boundary="clamped-free")
     lam, V = eigh(m.K, m.Mqq)
     MV = m.Mqq @ V
     Dq = MV @ np.diag(2 * ratio * np.sqrt(lam)) @ MV.T

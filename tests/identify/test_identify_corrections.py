@@ -48,10 +48,10 @@ def test_heavier_tip_is_found_from_the_braked_arm():
 
 
 def test_proposal_fits_two_keys_only_when_one_does_not_explain():
-    m = arm_model(with_values(RIG, {"tip.mass": 0.12, "arm.youngs_modulus": 72e9}))
-    from analysis.identify.corrections import free_frequencies, locked_frequencies
-    obs = ([Observation("f_free", f, 1e-3, k + 1) for k, f in enumerate(free_frequencies(m))]
-           + [Observation("f_locked", f, 1e-3, k + 1) for k, f in enumerate(locked_frequencies(m))])
+    from plant.flexarm.exact import exact_frequencies_hz
+    truth = with_values(RIG, {"tip.mass": 0.12, "arm.youngs_modulus": 72e9})
+    obs = ([Observation("f_free", f, 1e-3, k + 1) for k, f in enumerate(exact_frequencies_hz(truth, 2, "free"))]
+           + [Observation("f_locked", f, 1e-3, k + 1) for k, f in enumerate(exact_frequencies_hz(truth, 2, "locked"))])
     out = propose(RIG, obs)
     best = out["proposals"][0]
     assert set(best["updates"]) == {"tip.mass", "arm.youngs_modulus"}
