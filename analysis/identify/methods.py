@@ -134,7 +134,10 @@ def run_free(rig: FlexArmRig, rec: Record, hub: str = "auto", max_modes: int = 6
         "model": {"hub": hub, "f_hz": f_model, "exact_hz": f_exact[:len(f_model)],
                   "error_percent": 100.0 * (f_model / f_exact[:len(f_model)] - 1.0),
                   "modes": rig.model.modes, "boundary": rig.model.boundary},
-        "shapes": shapes(spec, m, hub, rig),
+        # the shapes against the exact eigenfunctions of the hub state (hub free: the pinned-free set, hub
+        # locked: the clamped-free set), as many as were measured: a Ritz shape of the other set is not a reference
+        "shapes": shapes(spec, arm_model(rig, modes=max(m.n_modes, len(f_meas)),
+                                         boundary="pinned-free" if hub == "free" else "clamped-free"), hub, rig),
     }
     return section, obs, ([eff] if eff else []), warnings
 

@@ -80,7 +80,7 @@ def test_viscous_friction_terminal_velocity():
 
 
 def test_modal_damping_matrix_is_modal():
-    m = arm_model(RIG, modes=3)
+    m = arm_model(RIG, modes=3, boundary="clamped-free")  # exact hub-locked modes: M_qq, K diagonal
     D = modal_damping_matrix(m.Mqq, m.K, 0.02)
     w = 2 * np.pi * m.clamped_frequencies_hz()
     assert np.diag(D) == pytest.approx(2 * 0.02 * w * np.diag(m.Mqq), rel=1e-9)

@@ -19,7 +19,7 @@ RIG = load_rig("flexarm-default")
 
 @pytest.fixture(scope="module")
 def m2():
-    return arm_model(RIG)
+    return arm_model(RIG, boundary="clamped-free")  # the reference table's basis (the default is pinned-free)
 
 
 def test_reference_numbers_clamped_basis(m2):
@@ -54,7 +54,7 @@ def test_reference_numbers_pinned_basis():
 
 def test_assumed_modes_converge_to_the_hub_free_frequencies():
     exact = np.array([9.4231636, 25.1454052, 49.5986082])  # physics-notes §1, pinned basis
-    f = {n: system_frequencies_hz(arm_model(RIG, modes=n)) for n in range(2, 9)}
+    f = {n: system_frequencies_hz(arm_model(RIG, modes=n, boundary="clamped-free")) for n in range(2, 9)}
     assert f[2] == pytest.approx([9.430, 25.72], abs=5e-3)
     for n in range(3, 9):
         assert np.all(f[n][:2] <= f[n - 1][:2] + 1e-9), "Rayleigh–Ritz converges from above"
