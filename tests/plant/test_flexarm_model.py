@@ -12,14 +12,16 @@ from plant.flexarm.model import (
     arm_model, derivatives, discretize, energy, linearize, output_matrix, system_frequencies_hz,
 )
 from plant.flexarm.strain import deflection, q_from_strain, strain_inverse, tip_from_strain_gain
-from plant.rig import load_rig
+from plant.rig import load_rig, with_values
 
-RIG = load_rig("flexarm-default")
+# The reference tables (physics-notes §1) are in the clamped-free basis: the file pins it here
+# (the default structure is pinned-free, plant/flexarm/structure.py), so model and kernel agree.
+RIG = with_values(load_rig("flexarm-default"), {"model.boundary": "clamped-free"})
 
 
 @pytest.fixture(scope="module")
 def m2():
-    return arm_model(RIG, boundary="clamped-free")  # the reference table's basis (the default is pinned-free)
+    return arm_model(RIG)
 
 
 def test_reference_numbers_clamped_basis(m2):

@@ -57,12 +57,13 @@ def test_clamped_free_without_tip_mass():
 
 def test_default_rig_clamped_frequencies():
     rig = load_rig("flexarm-default")
-    f = arm_model(rig, modes=3).clamped_frequencies_hz()
+    f = arm_model(rig, modes=3, boundary="clamped-free").clamped_frequencies_hz()
     assert f == pytest.approx([2.08, 15.2, 45.2], abs=0.01)
     assert f == pytest.approx([2.0794, 15.205, 45.204], rel=1e-4)  # physics-notes §2 table
     # spec: without the tip body 3.03, 18.95, 53.07 Hz
     bare = with_values(rig, {"tip.mass": 0.0, "tip.inertia": 0.0})
-    assert arm_model(bare, modes=3).clamped_frequencies_hz() == pytest.approx([3.03, 18.95, 53.07], abs=0.01)
+    assert arm_model(bare, modes=3, boundary="clamped-free").clamped_frequencies_hz() == pytest.approx(
+        [3.03, 18.95, 53.07], abs=0.01)
 
 
 def test_rig_roots_match_physics_notes():
