@@ -85,7 +85,13 @@ class ArmDesignModel:
 
 
 def arm_design_model(rig: FlexArmRig) -> ArmDesignModel:
-    """The design model of ``rig`` (cached: rigs are immutable)."""
+    """The design model of ``rig`` (cached: rigs are immutable).
+
+    Built on the rig's nominal structure (``rig.model``, chosen once by
+    ``plant.flexarm.structure``: by default 2 pinned-free modes, whose hub-free
+    frequencies are the continuum's), the same model ``modes``, ``identify``,
+    ``analyze`` and the simulated driver use.
+    """
     if not isinstance(rig, FlexArmRig):
         raise GainError("rig", getattr(rig, "name", rig), "must be a flexible-arm rig")
     return _cached(rig)

@@ -11,6 +11,10 @@ Optional injected effects (spec §3, the CLI form ``"id:param=value"``) make
 the simulated rig differ from its nominal model, for demos and teaching::
 
     {"effects": ["hub_coulomb_friction:torque=0.05"], "seed": 1}
+
+The plant is the rig's nominal structure (``rig.model``, chosen once by
+``plant.flexarm.structure``; an ``extra_mode`` effect adds modes to it), the
+same model the controllers are designed on and the analysis compares with.
 """
 
 from __future__ import annotations
