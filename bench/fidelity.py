@@ -40,7 +40,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(1, str(ROOT / "tests" / "analysis"))
 
-from analysis.identify import identify  # noqa: E402
+from analysis.identify import IdentifyError, identify  # noqa: E402
 from analysis.identify.shapes import model_modes  # noqa: E402
 from fe_arm import FEArm  # noqa: E402
 from plant.flexarm.exact import exact_curvature, exact_frequencies_hz  # noqa: E402
@@ -82,18 +82,23 @@ def model_errors(rig, boundary: str | None = None, modes: int | None = None) -> 
 
 def fe_records(rig, n: int, rng: np.random.Generator):
     kinds = ("release", "prbs", "ramp")
+    # torque scaled to the arm's rigid inertia (the default's 0.18 kg m² takes the plain values)
+    a, L = rig.arm, rig.arm.length
+    scale = (rig.hub.inertia + a.rho_a * L**3 / 3 + rig.tip.mass * L**2 + rig.tip.inertia) / 0.18
     for i in range(n):
         kind = kinds[i % 3]
         N = 20000
         if kind == "release":
             u = np.zeros(N)
             a, w = int(rng.uniform(0.05, 0.3) * 1000), int(rng.uniform(0.015, 0.03) * 1000)
-            u[a:a + w], u[a + w:a + 2 * w] = 0.5, -0.5
+            pk = min(rig.motor.peak_torque, 0.5 * max(1.0, scale))
+            u[a:a + w], u[a + w:a + 2 * w] = pk, -pk
         elif kind == "prbs":
             hold = int(rng.integers(3, 8))
-            u = np.repeat(rng.choice([-0.25, 0.25], N // hold + 1), hold)[:N]
+            pk = min(rig.motor.peak_torque, 0.25 * max(1.0, scale))
+            u = np.repeat(rng.choice([-pk, pk], N // hold + 1), hold)[:N]
         else:
-            u = 0.25 * np.cos(2 * np.pi * np.arange(N) / 1000.0 / 10.0)
+            u = min(rig.motor.peak_torque, 0.25 * max(1.0, scale)) * np.cos(2 * np.pi * np.arange(N) / 1000.0 / 10.0)
         zeta, noise = float(rng.uniform(0.002, 0.02)), float(rng.uniform(0.5, 3.0))
         fe = FEArm(rig, n_el=24, damping_ratio=zeta)
         rec = fe.simulate(lambda k, t, y: u[k], 20.0, noise_scale=noise, colored=bool(rng.integers(2)),
@@ -108,14 +113,18 @@ def main() -> int:
     args = ap.parse_args()
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
-    per_rig, old, false, total, failed = {}, {}, 0, 0, []
+    per_rig, old, false, total, failed, refused = {}, {}, 0, 0, [], []
     for name, rig in rigs().items():
         e = model_errors(rig)
         old[name] = model_errors(rig, boundary="clamped-free", modes=2)
         props = []
         for kind, zeta, noise, rec in fe_records(rig, args.records, rng):
-            res = identify(rig, rec)
             total += 1
+            try:
+                res = identify(rig, rec)
+            except IdentifyError as exc:  # the record is refused: no proposal either, but say so
+                refused.append({"rig": name, "kind": kind, "zeta": zeta, "noise": noise, "error": str(exc)})
+                continue
             if res["corrections"]["proposals"]:
                 false += 1
                 failed.append({"rig": name, "kind": kind, "zeta": zeta, "noise": noise,
@@ -136,6 +145,7 @@ def main() -> int:
                            "strain_ratio_err_max": max(max(e["strain_ratio_err"]) for e in old.values()),
                            "rigs": old},
         "false_proposal_detail": failed,
+        "refused": refused,
         "seconds": time.perf_counter() - t0,
     }
     json.dump(out, sys.stdout)

@@ -14,10 +14,12 @@ import pytest
 from controllers.armmodel import arm_design_model
 from controllers.estimators import Estimator, filter_gain, kalman_gain, observer_gain, torque_process_noise
 from controllers.lqr import armlab_weights, finite_horizon_gains, lqr_gain, seed_weights
-from plant.rig import load_rig
+from plant.rig import load_rig, with_values
 from plant.thesis import data_dir
 
-ARM = load_rig("flexarm-default")
+# physics-notes §4 and §7's reference numbers (gains, observer, strain covariance) are over the clamped-free
+# modal states: the file pins that mode set (the default structure is pinned-free, plant/flexarm/structure.py)
+ARM = with_values(load_rig("flexarm-default"), {"model.boundary": "clamped-free"})
 DM = arm_design_model(ARM)
 
 

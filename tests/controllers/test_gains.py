@@ -13,9 +13,11 @@ from hypothesis import strategies as st
 from controllers import GainError, make_controller
 from controllers.base import matrix, symmetric_psd
 from plant.errors import InputError
-from plant.rig import load_rig
+from plant.rig import load_rig, with_values
 
-ARM = load_rig("flexarm-default")
+# physics-notes §4 and §7's reference numbers (gains, observer, strain covariance) are over the clamped-free
+# modal states: the file pins that mode set (the default structure is pinned-free, plant/flexarm/structure.py)
+ARM = with_values(load_rig("flexarm-default"), {"model.boundary": "clamped-free"})
 SCARA = load_rig("chula2-default")
 Y = np.array([0.1, 0.2, 1e-5, 2e-5, -1e-5])
 
