@@ -44,12 +44,29 @@ def _hub_state(rec: Record, spec, hub: str, rig: FlexArmRig) -> tuple[str, str]:
         snr = float(np.hypot(*coef)) / max(sd, 1e-300)
         if snr >= HUB_SNR:
             return "free", f"the hub rate rings with the strongest mode ({snr:.0f}× its noise)"
-        return "locked", f"the hub rate does not ring with the strongest mode ({snr:.1f}× its noise < {HUB_SNR:g})"
+        # Would a free hub ring visibly at all? A heavy hub turns little in the hub-free modes: from the
+        # exact hub-free mode nearest the peak, the hub rate a free hub would show beside the measured strain.
+        ch = best.best().channel
+        ys = prepared_segment(rec[ch][:, None], spec.segment)[: best.fit.length, 0]
+        cs, *_ = np.linalg.lstsq(X, ys, rcond=None)
+        mf = arm_model(rig, modes=max(2, len(spec.modes)), boundary="pinned-free")
+        f_mf, V = model_modes(mf, "free")
+        k = int(np.argmin(np.abs(np.log(f_mf / best.fit.f_n))))
+        gauge = mf.C_eps[list(spec.names).index(ch)] @ V[1:, k]
+        ratio = 2 * math.pi * f_mf[k] * abs(V[0, k]) / max(abs(gauge), 1e-300)
+        expected = ratio * float(np.hypot(*cs)) / max(sd, 1e-300)
+        if expected >= HUB_SNR:
+            return "locked", (f"the hub rate does not ring with the strongest mode ({snr:.1f}× its noise; "
+                              f"a free hub would ring {expected:.0f}×)")
+        why = (f"the hub rate cannot tell (it rings {snr:.1f}× its noise, a free hub would ring only "
+               f"{expected:.1f}×): the exact frequency set nearest the peaks")
+    else:
+        why = "no theta_dot column: the exact frequency set nearest the peaks"
     f = np.array([md.fit.f_n for md in spec.modes])
     d = {h_: np.nanmin(np.abs(np.log(f[:, None] / corr.exact_frequencies(rig, len(f) + 1, h_)[None, :])),
                        axis=1).sum() for h_ in ("free", "locked")}
     h_ = min(d, key=d.get)
-    return h_, "no theta_dot column: the model's frequency set nearest the peaks"
+    return h_, why
 
 
 def run_free(rig: FlexArmRig, rec: Record, hub: str = "auto", max_modes: int = 6):
@@ -254,7 +271,15 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
         J, J_sd = _derived(best, lambda p: math.exp(-p[0]))
         fit["arm"] = {"J_T": J, "J_T_sd": J_sd, "model_J_T": m.J_T,
                       "viscous": J * math.exp(best.params[1]), "modes": []}
-        obs.append(corr.Observation("J_T", J, J_sd, 0, "sweep"))
+        f_first = float(corr.exact_frequencies(rig, 1, "free")[0])
+        if best.structure.modes == 0 and fu.min() < f_first < fu.max():
+            # the fit has no mode although the first hub-free mode lies in its band: its 1/(J s) is the
+            # inertia above that mode (the hub's effective inertia), not J_T, and must not be compared
+            jt_note = (f"the fit has no bending mode although the first hub-free mode ({f_first:.3g} Hz) lies in its "
+                       f"band ({fu.min():.3g}–{fu.max():.3g} Hz): its J_T is not compared with the rig file")
+        else:
+            jt_note = ""
+            obs.append(corr.Observation("J_T", J, J_sd, 0, "sweep"))
         # matched to the continuum's exact modes (the nominal model's values stand beside them)
         f_free_model, _ = model_modes(m, "free")
         f_lock_model = corr.locked_frequencies(m)
@@ -284,6 +309,8 @@ def run_sweep(rig: FlexArmRig, rec: Record, structure: str = "auto"):
                "frf": _frf_json(sp, names, model, resp), "fit": fit}
     warn = [f"the fit sits at the bound of {', '.join(fit['at_bounds'])}: outside what the sweep resolves"] \
         if fit["at_bounds"] else []
+    if best.structure.name != "motor" and jt_note:
+        warn.append(jt_note)
     if fit["fit_percent"] < 0.0:
         # the fitted response misses the measured one by more than the response itself: its poles, zeros
         # and J_T are not identified, so they must not be read as rig-file errors

@@ -44,9 +44,10 @@ def excitation(kind: str, rng: np.random.Generator, peak: float) -> np.ndarray:
 
 
 def random_rig(rng: np.random.Generator):
-    """A plausible arm: hub 1e-3…0.05 kg m², tip 0…0.3 kg, length 0.6…1.0 m, thickness 2…4 mm."""
+    """A plausible arm: hub 1e-3…3 kg m² (the spec's light hub to the thesis's heavy ones), tip 0…0.3 kg,
+    length 0.6…1.0 m, thickness 2…4 mm."""
     return with_values(RIG, {
-        "hub.inertia": float(np.exp(rng.uniform(np.log(1e-3), np.log(0.05)))),
+        "hub.inertia": float(np.exp(rng.uniform(np.log(1e-3), np.log(3.0)))),
         "tip.mass": float(rng.choice([0.0, rng.uniform(0.02, 0.3)])),
         "tip.inertia": float(rng.uniform(0.0, 1e-4)),
         "arm.length": float(rng.uniform(0.6, 1.0)),
@@ -55,13 +56,16 @@ def random_rig(rng: np.random.Generator):
 
 
 def fe_record(rig, kind: str, rng: np.random.Generator, zeta: float, noise: float, colored: bool, seed: int):
-    peak = {"release": 0.5, "prbs": 0.25, "ramp": 0.25}[kind]
+    # torque scaled to the rigid inertia (the default rig's 0.18 kg m² takes the plain values), within the motor
+    a, L = rig.arm, rig.arm.length
+    scale = max(1.0, (rig.hub.inertia + a.rho_a * L**3 / 3 + rig.tip.mass * L**2 + rig.tip.inertia) / 0.18)
+    peak = min(rig.motor.peak_torque, {"release": 0.5, "prbs": 0.25, "ramp": 0.25}[kind] * scale)
     u = excitation(kind, rng, peak)
     fe = FEArm(rig, n_el=24, damping_ratio=zeta)
     return fe.simulate(lambda k, t, y: u[k], DURATION, noise_scale=noise, colored=colored, seed=seed)
 
 
-CASES = [(s, kind) for s in range(4) for kind in ("release", "prbs", "ramp")]
+CASES = [(s, kind) for s in range(5) for kind in ("release", "prbs", "ramp")]
 
 
 @pytest.mark.parametrize("seed, kind", CASES)
