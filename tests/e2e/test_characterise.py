@@ -1,6 +1,6 @@
 """The characterise page in the browser (issue 9): a free vibration run on the simulator through the
 page's guided procedure (a PD step, then the release) and identified — the spectrum and the default
-rig's hub-free frequencies (9.43, 25.72 Hz) appear; a refused step and a refused time range show the
+rig's hub-free frequencies (9.423, 25.145 Hz) appear; a refused step and a refused time range show the
 server's words beside the field; an imported free vibration (plant.simulate) against a wrong rig file
 gets a tip-mass correction that is accepted into a new rig version, shown as a diff and in the version
 list, while the session keeps the version it ran with; an imported PRBS shows the Bode plot with
@@ -18,8 +18,9 @@ from e2ehelp import ARTIFACTS, REPO, shot, wait_until
 
 pytestmark = pytest.mark.browser
 
-F_MODEL = (9.430, 25.72)            # hub-free frequencies of the default rig's 2-mode clamped-free model, Hz
-ZETA_TRUE = (0.0344, 0.0469)        # the released arm's damping with modal_damping:ratio=0.01 (docs/identify.md)
+F_MODEL = (9.4232, 25.1454)         # hub-free frequencies of the default rig (its default structure, 2 pinned-free
+                                    # modes, is the continuum's: physics-notes §2), Hz
+ZETA_TRUE = (0.0347, 0.0432)        # the released arm's damping with modal_damping:ratio=0.01 (idhelp.damped_truth)
 
 
 @pytest.fixture(scope="module")
