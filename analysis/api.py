@@ -218,13 +218,20 @@ SWITCH_RATIO = 0.5  # another structure must halve the error to replace the phys
 
 
 def _structures(rig: FlexArmRig) -> list[Nominal]:
-    """The physics default first (consistent second order: physics-notes §1), then the other terms.
+    """The physics default first (the nominal structure's mode set, consistent second order), then the rest.
 
-    The mode set is not searched here: it is the rig's nominal structure
-    (``plant.flexarm.structure``, the same for ``modes``, ``identify``, the
-    controllers and the simulated driver), so the commands agree on the model.
+    The mode set is the rig's nominal structure (``plant.flexarm.structure``,
+    the same for ``modes``, ``identify``, the controllers and the simulated
+    driver). Only when the rig file does not pin it is the other set tried on
+    the record too, and it replaces the default only if it halves the error
+    (``SWITCH_RATIO``): the pinned-free modes are exact for the hub-free
+    vibration, but a slow, quasi-static deflection (smooth tracking) is spanned
+    better by the clamped-free ones, and a record of it says so.
     """
-    return [Nominal(nominal_structure(rig).boundary, t) for t in STRUCTURES]
+    first = nominal_structure(rig).boundary
+    bases = [first] if "boundary" in rig.model.pinned else \
+        [first] + [b for b in ("pinned-free", "clamped-free") if b != first]
+    return [Nominal(b, t) for b in bases for t in STRUCTURES]
 
 
 def _choose_structure(rig: FlexArmRig, data: Data, progress: Progress, effects: list[Effect] = (),
