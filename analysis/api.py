@@ -29,6 +29,7 @@ from analysis.scara import ScaraFamily, torque_residual
 from analysis.signatures import SIGNATURES
 from analysis.signatures.base import window_torque
 from plant.effects import Effect, get_effect
+from plant.flexarm.structure import nominal_structure
 from plant.measurement import Record
 from plant.rig import FlexArmRig, Rig
 
@@ -217,8 +218,19 @@ SWITCH_RATIO = 0.5  # another structure must halve the error to replace the phys
 
 
 def _structures(rig: FlexArmRig) -> list[Nominal]:
-    """The physics default first (the rig's basis, consistent second order: physics-notes §1), then the rest."""
-    bases = [rig.model.boundary] + [b for b in ("pinned-free", "clamped-free") if b != rig.model.boundary]
+    """The physics default first (the nominal structure's mode set, consistent second order), then the rest.
+
+    The mode set is the rig's nominal structure (``plant.flexarm.structure``,
+    the same for ``modes``, ``identify``, the controllers and the simulated
+    driver). Only when the rig file does not pin it is the other set tried on
+    the record too, and it replaces the default only if it halves the error
+    (``SWITCH_RATIO``): the pinned-free modes are exact for the hub-free
+    vibration, but a slow, quasi-static deflection (smooth tracking) is spanned
+    better by the clamped-free ones, and a record of it says so.
+    """
+    first = nominal_structure(rig).boundary
+    bases = [first] if "boundary" in rig.model.pinned else \
+        [first] + [b for b in ("pinned-free", "clamped-free") if b != first]
     return [Nominal(b, t) for b in bases for t in STRUCTURES]
 
 
