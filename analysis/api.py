@@ -91,17 +91,14 @@ class AnalysisResult:
             "final": {"channels": self._channels(disc.final), "free_run": self._free_channels(disc.final),
                       "cost": round(disc.final.cost, 6)},
         }
-        floor = float(np.mean(disc.noise_floor))
-        explained = bool(disc.final.cost <= discover.NOISE_MARGIN * floor * 1.5)
+        explained = within_noise(disc)
+        terms = self.extra.get("terms")
+        if explained and terms:
+            explained = False  # within the noise on average, yet a term of clear form is left: not explained
         out["explained"] = explained
         if not explained:
-            worst = sorted(zip(self.data.outputs, disc.final.cost_channels), key=lambda kv: -kv[1])[:2]
-            out["unexplained"] = (
-                f"The model{' with ' + ', '.join(out['verdict']) if out['verdict'] else ''} still misses: its "
-                f"prediction error is {np.sqrt(disc.final.cost / floor):.1f}× what noise explains (worst in "
-                f"{', '.join(c for c, _ in worst)}), and no further effect of the library removes a significant "
-                "part of it. Look at the failure windows and the residual spectrum: something outside the "
-                "library is at work, or the rig file is wrong (try armlab identify).")
+            out["unexplained"] = unexplained(self.data.outputs, disc, out["verdict"], terms,
+                                             self.extra.get("terms_searched", False))
         out["effects"] = [{"effect": f.sig.id, "params": _jsonable(f.params),
                            "uncertainty": _jsonable(_param_sigma(f, self.context))} for f in disc.verdict]
         out["ladder"] = [{"step": name, "cost": round(ev.cost, 6), "fit_percent": round(self._fit_percent(ev), 3)}
@@ -122,6 +119,8 @@ class AnalysisResult:
         out["failures"] = {"baseline": self.failures(base), "final": self.failures(disc.final)}
         if self.extra.get("span"):
             out["span"] = self.extra["span"]
+        if "terms_s" in self.extra:
+            out["terms_s"] = round(self.extra["terms_s"], 3)
         out["evaluations"] = disc.evaluations
         out["elapsed_s"] = round(self.elapsed_s, 3)
         return out
@@ -155,6 +154,55 @@ class AnalysisResult:
             "spectrum": spectrum(d.Y[fam.burn:] - ev.pred[fam.burn:], d.h, d.outputs),
             "correlations": self.residuals(ev),
         }
+
+
+EXPLAINED_MARGIN = discover.NOISE_MARGIN * 1.5  # the whole error: at most this × the noise floor …
+CHANNEL_EXPLAINED = discover.CHANNEL_MARGIN     # … and no channel above this × its own floor
+
+
+def within_noise(disc: discover.Discovery) -> bool:
+    """Does the model with the verdict predict the record within its noise (spec §3.1 ``explained``)?
+
+    On average (the mean cost at most ``EXPLAINED_MARGIN`` × the noise floor) and in
+    every channel (none above ``CHANNEL_EXPLAINED`` × its floor, the floor of a
+    channel being at least its error scale): a strain channel left far off
+    while θ and θ̇ are fine is not "explained".
+    """
+    floor = float(np.mean(disc.noise_floor))
+    per = np.maximum(np.broadcast_to(np.asarray(disc.noise_floor, float), disc.final.cost_channels.shape), 1.0)
+    return bool(disc.final.cost <= EXPLAINED_MARGIN * floor
+                and np.all(disc.final.cost_channels <= CHANNEL_EXPLAINED * per))
+
+
+def unexplained(outputs, disc: discover.Discovery, verdict: list[str], terms: list[dict] | None,
+                searched: bool) -> dict:
+    """The §3.1 object: what the final model leaves, where, and the terms the data supports."""
+    floor = float(np.mean(disc.noise_floor))
+    per = np.maximum(np.broadcast_to(np.asarray(disc.noise_floor, float), disc.final.cost_channels.shape), 1.0)
+    ratio = disc.final.cost_channels / per
+    order = np.argsort(-ratio)
+    chans = [outputs[j] for j in order if ratio[j] > CHANNEL_EXPLAINED] or [outputs[int(order[0])]]
+    base = disc.baseline.cost
+    remaining = float(min(1.0, np.sqrt(max(disc.final.cost, 0.0) / base))) if base > 0 else 1.0
+    model = f"The model with {', '.join(verdict)}" if verdict else "The nominal model"
+    text = (f"{model} still misses: its prediction error is {np.sqrt(disc.final.cost / floor):.1f}× what noise "
+            f"explains ({100 * remaining:.0f} % of the nominal model's error is left, worst in "
+            f"{', '.join(chans)}), and no further effect of the library removes a significant part of it.")
+    if verdict:
+        text += (f" {', '.join(verdict)} {'removes' if len(verdict) == 1 else 'remove'} part of the error but the "
+                 "residual left is structured, so the record is not called explained.")
+    terms = list(terms or [])
+    if terms:
+        t = terms[0]
+        text += (f" The data supports a term of the form {t['expression']} entering {t['enters']} "
+                 f"(coefficient {t['coefficient']:.3g}; {t['physics']}), which removes "
+                 f"{100 * t['error_reduction']:.0f} % of what is left: write it as a user effect "
+                 "(armlab analyze --effects FILE.toml) to fit and name it.")
+    elif searched:
+        text += (" No candidate term of the dictionary (powers and |θ̇|θ̇ of the rate, springs, Stribeck, cogging "
+                 "harmonics, a torque gain, sensor gains) is significant: look at the failure windows and the "
+                 "residual spectrum, or check the rig file (armlab identify).")
+    return {"text": text, "remaining": round(remaining, 4), "channels": chans, "terms": terms}
 
 
 def _jsonable(v):
@@ -248,8 +296,27 @@ def _choose_structure(rig: FlexArmRig, data: Data, progress: Progress, effects: 
     return fams[i][1], rows
 
 
-def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers: int = 2) -> AnalysisResult:
+def signatures_for(user_effects=()) -> dict:
+    """The library's signatures, the plugins' and those of ``user_effects`` (registered here)."""
+    from analysis.usersig import plugin_signature, user_signature  # noqa: F401
+    from plant.effects import PLUGIN_SIGNATURES, load_plugins, register_user
+
+    load_plugins()
+    sigs = dict(SIGNATURES)
+    sigs.update(PLUGIN_SIGNATURES)
+    register_user(user_effects)
+    for ue in user_effects:
+        sigs[ue.id] = user_signature(ue)
+    return sigs
+
+
+def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers: int = 2,
+            user_effects=(), terms: bool = True) -> AnalysisResult:
     """Compare the rig's model with a record and find the missing effects (spec §3).
+
+    ``user_effects``: ``plant.effects.user.UserEffect`` s (spec §3.2), fitted,
+    screened and laddered with the library. ``terms``: when the record is not
+    explained, search the form of the missing term (``analysis.terms``).
 
     Raises
     ------
@@ -267,9 +334,16 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     else:
         family, structure = ScaraFamily(rig, data), []
         windows = torque_residual
+    sigs = signatures_for(user_effects)
+    for eid, edef in _plugin_defs(rig, sigs):
+        from analysis.usersig import plugin_signature
+        sg = plugin_signature(edef, rig)
+        if sg is not None:
+            sigs[eid] = sg
+    extra: dict = {}
     engine = Engine(family, progress, workers=workers)
     try:
-        disc = discover.run(family, engine, windows)
+        disc = discover.run(family, engine, windows, signatures=sigs)
         if isinstance(rig, FlexArmRig) and disc.verdict:
             # the structure again, now with the effects in: hidden effects may have masked it
             found = [f.effect for f in disc.verdict]
@@ -279,13 +353,30 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
                 engine.close()
                 family, structure = fam2, rows2
                 engine = Engine(family, progress, workers=workers)
-                disc = discover.run(family, engine, windows)
+                disc = discover.run(family, engine, windows, signatures=sigs)
         ctx = discover.make_context(family, disc.baseline, windows)
+        if terms and isinstance(rig, FlexArmRig) and not within_noise(disc):
+            from analysis.terms import search
+            progress(0.95, "searching the form of the missing term")
+            t1 = time.perf_counter()
+            extra["terms"] = search(family, engine, [f.effect for f in disc.verdict], disc.final, disc.baseline,
+                                    disc.noise_floor, windows)
+            extra["terms_searched"] = True
+            extra["terms_s"] = time.perf_counter() - t1
     finally:
         engine.close()
     progress(1.0, "done")
-    return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx,
-                          {"span": span} if span else {})
+    if span:
+        extra["span"] = span
+    return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx, extra)
+
+
+def _plugin_defs(rig: Rig, sigs: dict):
+    """Registered plugin effects for this rig kind that have no signature yet."""
+    from plant.effects import BUILTIN, REGISTRY
+
+    return [(k, e) for k, e in list(REGISTRY.items())
+            if k not in BUILTIN and not k.startswith("user:") and k not in sigs and rig.kind in e.kinds]
 
 
 def analyze_context(rig: Rig, record: Record) -> AnalysisResult:

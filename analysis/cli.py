@@ -16,6 +16,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("--data", required=True, help="measurement CSV (spec format)")
     a.add_argument("--json", action="store_true", help="print the result as one JSON object")
     a.add_argument("--workers", type=int, default=2, help="parallel model runs (default 2)")
+    a.add_argument("--effects", action="append", default=[], metavar="FILE.toml",
+                   help="user effects (spec §3.2), fitted and ranked with the library as user:NAME; repeatable")
+    a.add_argument("--no-terms", action="store_true",
+                   help="skip the search for the form of a missing term when the record is not explained")
     a.set_defaults(func=run_analyze)
 
     m = sub.add_parser("modeshapes", help="the thesis's measured mode shapes against the model's, per point")
@@ -34,9 +38,13 @@ def run_analyze(args: argparse.Namespace) -> int:
     from plant.measurement import read_csv
     from plant.rig import load_rig
 
+    from plant.effects.user import load_effect_file
+
     rig = load_rig(args.rig)
+    user = [ue for f in args.effects for ue in load_effect_file(f, rig.kind)]
     rec = read_csv(args.data)
-    res = analyze(rig, rec, progress=_progress, workers=max(1, args.workers))
+    res = analyze(rig, rec, progress=_progress, workers=max(1, args.workers), user_effects=user,
+                  terms=not args.no_terms)
     out = res.to_json()
     if args.json:
         json.dump(out, sys.stdout, allow_nan=False, default=float)
@@ -54,7 +62,12 @@ def run_analyze(args: argparse.Namespace) -> int:
         print("verdict: nothing from the library" + (" (the nominal model explains the data within its noise)"
                                                      if out["explained"] else ""))
     if not out["explained"]:
-        print(out["unexplained"])
+        u = out["unexplained"]
+        print(u["text"])
+        for t in u["terms"]:
+            sd = "" if t["uncertainty"] is None else f" ± {t['uncertainty']:.2g}"
+            print(f"  term {t['coefficient']:.4g}{sd} · {t['expression']} into {t['enters']}: removes "
+                  f"{100 * t['error_reduction']:.0f} % of what is left ({t['physics']})")
     for c in out["candidates"]:
         if c["effect"] in out["verdict"]:
             print(f"\n{c['effect']}: {c['explanation']}")

@@ -32,6 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     s.add_argument("--out", required=True, help="output CSV path ('-' for stdout)")
     s.add_argument("--effect", action="append", default=[], metavar="ID:param=value",
                    help="hidden effect, repeatable (lists as a;b;c), e.g. hub_coulomb_friction:torque=0.05")
+    s.add_argument("--effects", action="append", default=[], metavar="FILE.toml",
+                   help="user effect file (spec §3.2), repeatable; then --effect user:NAME:param=value")
     s.add_argument("--amplitude", type=float, help="excitation amplitude (N m; default per input)")
     s.add_argument("--controller", help="closed-loop inputs: pd, lqr, lqr-kalman … (arm, default lqr); "
                                         "computed-torque, pid (SCARA, default computed-torque)")
@@ -129,7 +131,11 @@ def run_simulate(args: argparse.Namespace) -> int:
     from plant.rig import load_rig
     from plant.simulate import simulate, truth_for
 
+    from plant.effects import register_user
+    from plant.effects.user import load_effect_file
+
     rig = load_rig(args.rig)
+    register_user([ue for f in args.effects for ue in load_effect_file(f, rig.kind)])
     truth = truth_for(rig, args.effect)
     if args.input in CLOSED:
         U = closed_loop(rig, args.input, args.controller, args.amplitude, args.seed)

@@ -11,6 +11,12 @@ Optional injected effects (spec §3, the CLI form ``"id:param=value"``) make
 the simulated rig differ from its nominal model, for demos and teaching::
 
     {"effects": ["hub_coulomb_friction:torque=0.05"], "seed": 1}
+
+User effects (spec §3.2) are injected the same way once their file's text is
+given in ``user_effects``::
+
+    {"user_effects": ["[effect.aero_drag]\nenters = \"hub_torque\" ..."],
+     "effects": ["user:aero_drag:c=0.006"]}
 """
 
 from __future__ import annotations
@@ -31,11 +37,25 @@ def warm_stepper(rig: Rig, effects, noise: bool) -> None:
     st.apply(0.0 if rig.kind == "flexible_arm" else np.zeros(3))
 
 
+def _register(rig: Rig, options) -> None:
+    """Register the user effects given as TOML texts in the options (InputError naming the bad token)."""
+    if not options.user_effects:
+        return
+    from plant.effects import register_user
+    from plant.effects.user import load_effects
+
+    register_user([ue for i, text in enumerate(options.user_effects)
+                   for ue in load_effects(text, rig.kind, f"user_effects[{i}]")])
+
+
 class SimOptions(DriverOptions):
     seed: int | None = Field(None, ge=0, description="noise seed (None: a fresh one each run)")
     noise: bool = Field(True, description="apply the spec's sensor models (quantisation, white noise)")
     effects: list[str] = Field(default_factory=list, max_length=16,
                                description="hidden effects, e.g. 'hub_coulomb_friction:torque=0.05'")
+    user_effects: list[str] = Field(default_factory=list, max_length=8,
+                                    description="user effect files' TOML texts (spec §3.2); their effects are "
+                                                "then injected as 'user:NAME:param=value' in effects")
 
 
 class SimDriver(Driver):
@@ -55,11 +75,13 @@ class SimDriver(Driver):
     def check(cls, rig: Rig, options: SimOptions) -> None:
         from plant.simulate import truth_for
 
+        _register(rig, options)
         truth_for(rig, options.effects)  # InputError naming the effect and parameter
 
     def _open(self) -> None:
         from plant.simulate import Stepper
 
+        _register(self.rig, self.options)
         self._stepper = Stepper(self.rig, self.options.effects, rng=np.random.default_rng(self.options.seed),
                                 noise=self.options.noise)
         warm_stepper(self.rig, self.options.effects, self.options.noise)   # kernels loaded before cycle 0

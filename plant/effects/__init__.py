@@ -4,12 +4,23 @@
 effect: write ``plant/effects/<id>.py`` (parameters, ``apply`` and the physics
 term), add it to ``_MODULES`` below, and give the analysis its signature in
 ``analysis/signatures/<id>.py``.
+
+Every effect goes through :func:`register`: the built-ins (``_MODULES``), Python
+plugins found under the entry-point group ``armlab.effects`` (loaded on first
+use; an entry point names a module with ``EFFECT`` — the built-ins' interface —
+and optionally an analysis ``SIGNATURE``, or an ``EffectDef`` itself), and user
+effects from effect files (spec §3.2, ``plant.effects.user``; id ``user:NAME``).
+A user effect registered again under the same id replaces the earlier
+definition (a user edits the file and fits again): one process holds one
+definition per id.
 """
 
 from __future__ import annotations
 
 import importlib
-from typing import Iterable, Mapping
+import importlib.metadata
+import threading
+from typing import Any, Iterable, Mapping
 
 from plant.effects.base import ArmTruth, Effect, EffectDef, ParamDef, ScaraTruth, parse_effect
 from plant.errors import InputError
@@ -21,20 +32,75 @@ _MODULES = (
     "joint_viscous_friction", "joint_coulomb_friction", "payload",
 )
 
-REGISTRY: Mapping[str, EffectDef] = {
-    m: importlib.import_module(f"plant.effects.{m}").EFFECT for m in _MODULES
-}
+ENTRY_POINT_GROUP = "armlab.effects"
+REGISTRY: dict[str, EffectDef] = {}
+BUILTIN: tuple[str, ...] = _MODULES
+#: analysis signatures that plugins bring along (id -> object), for ``analysis.signatures``
+PLUGIN_SIGNATURES: dict[str, Any] = {}
+_lock = threading.Lock()
+_plugins_loaded = False
+
+
+def register(edef: EffectDef, replace: bool = False) -> EffectDef:
+    """Add an effect to the registry; an id already taken is refused unless ``replace``."""
+    if not isinstance(edef, EffectDef):
+        raise InputError(f"effect plugin: expected an EffectDef, got {type(edef).__name__}")
+    with _lock:
+        if edef.id in REGISTRY and not replace and REGISTRY[edef.id] is not edef:
+            raise InputError(f"effect {edef.id!r}: already registered")
+        REGISTRY[edef.id] = edef
+    return edef
+
+
+for _m in _MODULES:
+    register(importlib.import_module(f"plant.effects.{_m}").EFFECT)
+
+
+def load_plugins(force: bool = False) -> list[str]:
+    """Register the effects of the ``armlab.effects`` entry points (once); returns the ids added."""
+    global _plugins_loaded
+    if _plugins_loaded and not force:
+        return []
+    _plugins_loaded = True
+    added = []
+    for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP):
+        try:
+            obj = ep.load()
+        except Exception as exc:  # a broken plugin must say which one, not sink every analysis
+            raise InputError(f"effect plugin {ep.name!r} ({ep.value}): cannot load: {exc}") from exc
+        edef = obj if isinstance(obj, EffectDef) else getattr(obj, "EFFECT", None)
+        if not isinstance(edef, EffectDef):
+            raise InputError(f"effect plugin {ep.name!r} ({ep.value}): expected a module with EFFECT "
+                             "(an EffectDef) or an EffectDef")
+        if edef.id in REGISTRY and edef.id in BUILTIN:
+            raise InputError(f"effect plugin {ep.name!r}: id {edef.id!r} is a built-in effect")
+        register(edef, replace=True)
+        sig = getattr(obj, "SIGNATURE", None)
+        if sig is not None:
+            PLUGIN_SIGNATURES[edef.id] = sig
+        added.append(edef.id)
+    return added
+
+
+def register_user(effects) -> list[EffectDef]:
+    """Register user effects (``plant.effects.user.UserEffect``) under ``user:NAME``, replacing earlier ones."""
+    return [register(ue.definition, replace=True) for ue in effects]
 
 
 def effects_for(kind: str) -> list[EffectDef]:
-    """The effects that apply to a rig kind, in library order."""
+    """The effects that apply to a rig kind, in library order (built-ins, plugins, user effects)."""
+    load_plugins()
     return [e for e in REGISTRY.values() if kind in e.kinds]
 
 
 def get_effect(effect_id: str, kind: str) -> EffectDef:
+    load_plugins()
     e = REGISTRY.get(effect_id)
     if e is None or kind not in e.kinds:
         ids = ", ".join(x.id for x in effects_for(kind))
+        if effect_id.startswith("user:"):
+            raise InputError(f"effect {effect_id!r}: no such user effect is loaded (give its file with "
+                             f"--effects FILE.toml); known: {ids}")
         raise InputError(f"effect {effect_id!r}: unknown for a {kind} rig; known: {ids}")
     return e
 
@@ -56,5 +122,5 @@ def apply_effects(rig, effects: Iterable[Effect], truth=None):
     return truth
 
 
-__all__ = ["REGISTRY", "ArmTruth", "ScaraTruth", "Effect", "EffectDef", "ParamDef",
+__all__ = ["REGISTRY", "ENTRY_POINT_GROUP", "load_plugins", "register", "register_user", "ArmTruth", "ScaraTruth", "Effect", "EffectDef", "ParamDef",
            "apply_effects", "effects_for", "get_effect", "nominal_truth", "parse_effect"]

@@ -50,6 +50,7 @@ class ArmTruth:
     backlash: float = 0.0                # rad, dead-band width between rotor and hub
     nonlinear: bool = True               # keep the nonlinear terms of (1.7)–(1.8)
     foreshortening: bool = True          # with them the stiffening G (consistent 2nd order); False: N only, as the seed
+    user_terms: tuple = ()               # plant.effects.user.UserTerm: user-defined terms (spec §3.2)
 
 
 @dataclass(frozen=True)
@@ -153,8 +154,16 @@ def _fmt(v: Any) -> str:
 
 
 def parse_effect(text: str) -> Effect:
-    """Parse the CLI form ``ID:param=value[,param=value]``; lists as ``[a;b;c]`` or ``a;b;c``."""
+    """Parse the CLI form ``ID:param=value[,param=value]``; lists as ``[a;b;c]`` or ``a;b;c``.
+
+    User effects: ``user:NAME:param=value`` (spec §3.2).
+    """
     eid, _, rest = text.strip().partition(":")
+    if eid == "user":  # user effects: user:NAME[:param=value,...]
+        name, _, rest = rest.partition(":")
+        eid = f"user:{name}"
+        if not name:
+            raise InputError(f"effect {text!r}: expected user:NAME:param=value")
     if not eid:
         raise InputError(f"effect {text!r}: expected ID:param=value")
     params: dict[str, Any] = {}

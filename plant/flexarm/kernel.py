@@ -50,6 +50,7 @@ from plant.effects.hub_coulomb_friction import friction_impulse
 from plant.effects.hub_viscous_friction import add_viscous
 from plant.effects.modal_damping import modal_damping_matrix
 from plant.effects.torque_saturation import clip_torque
+from plant.effects.user import T_CHANNEL, T_DELIVERED, T_HUB, eval_node, pack_terms
 from plant.flexarm.model import ArmModel, arm_model, inertia_margin, saturate_inertia
 from plant.rig import FlexArmRig
 
@@ -63,7 +64,9 @@ I_NZ, I_N, I_TAU, I_U, I_JF, I_JMEAS, I_ROTOR, I_NSUB, I_NONLIN, I_HASNL, I_JACT
 # fp (float64) layout
 F_H, F_ULIM, F_COULOMB, F_GSIN, F_PSI, F_M1, F_HALFW, F_KB, F_CB, F_DSAT = range(10)
 
-KernelParams = namedtuple("KernelParams", "E_half E_full Minv Kz Dz NG w_grav C_eps offsets ip fp")
+# u*: user terms (spec §3.2, ``plant.effects.user``): packed trees, their roots and targets
+KernelParams = namedtuple("KernelParams", "E_half E_full Minv Kz Dz NG w_grav C_eps offsets ip fp "
+                                          "uop ua ub uval uroot utgt")
 
 
 # --------------------------------------------------------------------------- compiled core
@@ -114,6 +117,9 @@ def _nonlinear(x, P, out, wk):
         tb = deadzone_torque(x[r] - th, x[nz + r] - thd, fp[F_HALFW], fp[F_KB], fp[F_CB])
         f[0] += tb
         f[r] -= tb
+    for k in range(P.uroot.shape[0]):  # user terms entering as a hub torque (at the driven joint)
+        if P.utgt[k] == T_HUB:
+            f[ip[I_JACT]] += eval_node(P.uroot[k], P.uop, P.ua, P.ub, P.uval, x, nz, ip[I_JMEAS], ip[I_U], P.C_eps)
     Minv = P.Minv
     g = out[nz:2 * nz]
     for i in range(nz):
@@ -193,7 +199,16 @@ def _substep(x, P, wk):
 @njit(cache=True, _nrt=False)
 def advance(x, u, P, wk):
     """Advance the state x (na,) by one sample with command u (N m) held; in place."""
-    x[P.ip[I_U]] = clip_torque(u, P.fp[F_ULIM])
+    iu = P.ip[I_U]
+    if P.uroot.shape[0] > 0:
+        # user terms on the delivered torque: evaluated with the new command, held over the sample
+        x[iu] = u
+        d = 0.0
+        for k in range(P.uroot.shape[0]):
+            if P.utgt[k] == T_DELIVERED:
+                d += eval_node(P.uroot[k], P.uop, P.ua, P.ub, P.uval, x, P.ip[I_NZ], P.ip[I_JMEAS], iu, P.C_eps)
+        u = u + d
+    x[iu] = clip_torque(u, P.fp[F_ULIM])
     for _ in range(P.ip[I_NSUB]):
         _substep(x, P, wk)
 
@@ -211,6 +226,10 @@ def outputs(x, P, y):
         for i in range(N):
             s += C[k, i] * x[1 + i]
         y[2 + k] = s
+    for k in range(P.uroot.shape[0]):  # user terms on a measured channel: measured = true + term
+        c = P.utgt[k] - T_CHANNEL
+        if c >= 0:
+            y[c] += eval_node(P.uroot[k], P.uop, P.ua, P.ub, P.uval, x, nz, jm, ip[I_U], C)
 
 
 @njit(cache=True)
@@ -347,11 +366,12 @@ def build_arm_plant(rig: FlexArmRig, truth: ArmTruth | None = None, h: float | N
         offsets[:] = truth.gauge_offsets
     g_sin = GRAVITY * math.sin(truth.tilt_angle)
     c_b = 2.0 * CONTACT_DAMPING * math.sqrt(k_contact * J_m) if drive else 0.0
-    has_nl = truth.nonlinear or g_sin != 0.0 or truth.backlash > 0.0
+    uop, ua, ub, uval, uroot, utgt = pack_terms(truth.user_terms)
+    has_nl = truth.nonlinear or g_sin != 0.0 or truth.backlash > 0.0 or bool(np.any(utgt == T_HUB))
     ip = np.array([nz, N, i_tau, i_u, j_act, j_act, rotor, nsub, int(truth.nonlinear), int(has_nl), j_act],
                   dtype=np.int64)
     fp = np.array([hs, u_lim, truth.coulomb, g_sin, truth.tilt_azimuth, m.m1, 0.5 * truth.backlash,
                    k_contact, c_b, inertia_margin(m)], dtype=np.float64)
     P = KernelParams(E_half, E_full, Minv, K, D, np.ascontiguousarray(m.NG), m.w.copy(),
-                     np.ascontiguousarray(m.C_eps), offsets, ip, fp)
+                     np.ascontiguousarray(m.C_eps), offsets, ip, fp, uop, ua, ub, uval, uroot, utgt)
     return ArmPlant(rig=rig, truth=truth, model=m, params=P, h=h, n_aug=na, rotor=rotor)

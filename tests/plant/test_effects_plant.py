@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from plant.effects import REGISTRY, apply_effects, effects_for, get_effect, parse_effect
+from plant.effects import BUILTIN, REGISTRY, apply_effects, effects_for, get_effect, parse_effect
 from plant.effects.base import ArmTruth, Effect
 from plant.effects.base_tilt import potential
 from plant.effects.modal_damping import modal_damping_matrix
@@ -37,7 +37,9 @@ def run(truth, U, x0=None, **kw):
 def test_library_has_every_spec_id():
     assert {e.id for e in effects_for("flexible_arm")} == SPEC_ARM
     assert {e.id for e in effects_for("scara")} == SPEC_SCARA
-    assert set(REGISTRY) == SPEC_ARM | SPEC_SCARA
+    # user effects and plugins registered by other tests come on top of the built-ins
+    assert {k for k in REGISTRY if not k.startswith("user:") and k in BUILTIN} == SPEC_ARM | SPEC_SCARA
+    assert set(BUILTIN) == SPEC_ARM | SPEC_SCARA
 
 
 def test_parse_and_validate():
@@ -226,3 +228,109 @@ def test_scara_effects():
                 "payload:mass=2.0", "sensor_delay:delay=0.01"]:
         rec = simulate(SCARA, U, 2.0, [eff], noise=False)
         assert np.abs(rec["theta1"] - base["theta1"]).max() > 1e-6, eff
+
+
+# --------------------------------------------------------------------------- user effects (spec §3.2)
+from plant.effects import register_user  # noqa: E402
+from plant.effects.user import load_effects  # noqa: E402
+
+USER = load_effects('''
+[effect.visc]
+enters = "hub_torque"
+expression = "-b * theta_dot"
+params = { b = 0.01 }
+bounds = { b = [0.0, 1.0] }
+
+[effect.drag]
+enters = "hub_torque"
+expression = "-c * theta_dot * abs(theta_dot)"
+params = { c = 0.001 }
+bounds = { c = [0.0, 1.0] }
+
+[effect.kgain]
+enters = "delivered_torque"
+expression = "-k * torque"
+params = { k = 0.0 }
+bounds = { k = [-0.9, 0.9] }
+
+[effect.g2]
+enters = "eps2"
+expression = "g * eps2"
+params = { g = 0.0 }
+bounds = { g = [-0.5, 0.5] }
+''')
+register_user(USER)
+
+
+def test_user_viscous_term_reproduces_the_library_viscous_friction():
+    """−b θ̇ written by the user (Lawson RK4 remainder) = the library's (exact linear part), to integration error."""
+    U = 0.4 * np.sin(2 * np.pi * 0.8 * np.arange(3000) * RIG.sampling.period)
+    _, _, Yu = run(apply_effects(RIG, [parse_effect("user:visc:b=0.05")]), U)
+    _, _, Yl = run(apply_effects(RIG, [parse_effect("hub_viscous_friction:coefficient=0.05")]), U)
+    _, _, Y0 = run(ArmTruth(), U)
+    span = np.abs(Yl).max(axis=0)
+    assert np.abs(Yl - Y0).max(axis=0)[1] > 0.05 * span[1]  # the friction matters in this run
+    np.testing.assert_array_less(np.abs(Yu - Yl).max(axis=0), 1e-7 * span)
+
+
+def test_user_quadratic_drag_against_the_analytic_decay():
+    """Rigid hub, J θ̈ = −c θ̇|θ̇|: θ̇(t) = ω₀ / (1 + c ω₀ t / J) (linear model, no bending excited at rest)."""
+    rigid = load_rig("flexarm-default")
+    from dataclasses import replace
+    rigid = replace(rigid, arm=replace(rigid.arm, youngs_modulus=rigid.arm.youngs_modulus * 1e6))
+    truth = apply_effects(rigid, [parse_effect("user:drag:c=0.006")], ArmTruth(nonlinear=False))
+    p = build_arm_plant(rigid, truth)
+    n, w0 = 2000, 8.0
+    x = p.initial_state(theta_dot=w0)
+    X, Y = np.zeros((n, p.n_aug)), np.zeros((n, p.n_outputs))
+    run_open_loop(x, np.zeros(n), p.params, p.workspace(), Y, X)
+    J = p.model.J_T
+    t = np.arange(n) * rigid.sampling.period
+    exact = w0 / (1.0 + 0.006 * w0 * t / J)
+    assert exact[-1] < 0.7 * w0
+    np.testing.assert_allclose(Y[:, 1], exact, rtol=2e-5)
+
+
+def test_user_torque_gain_and_gauge_gain():
+    U = 0.3 * np.sin(2 * np.pi * 0.7 * np.arange(2000) * RIG.sampling.period)
+    _, _, Yg = run(apply_effects(RIG, [parse_effect("user:kgain:k=0.2")]), U)
+    _, _, Y8 = run(ArmTruth(), 0.8 * U)
+    np.testing.assert_allclose(Yg, Y8, rtol=1e-9, atol=1e-14)
+    _, _, Ye = run(apply_effects(RIG, [parse_effect("user:g2:g=0.1")]), U)
+    _, _, Y0 = run(ArmTruth(), U)
+    np.testing.assert_allclose(Ye[:, 3], 1.1 * Y0[:, 3], rtol=1e-12, atol=1e-18)
+    np.testing.assert_array_equal(np.delete(Ye, 3, axis=1), np.delete(Y0, 3, axis=1))
+
+
+def test_user_effect_errors_name_the_problem():
+    with pytest.raises(InputError, match="user:nope"):
+        apply_effects(RIG, [parse_effect("user:nope:c=1")])
+    with pytest.raises(InputError, match=r"outside the physical range"):
+        apply_effects(RIG, [parse_effect("user:drag:c=5")])
+    with pytest.raises(InputError, match="q3"):
+        bad = load_effects('[effect.x]\nenters = "hub_torque"\nexpression = "q3"\n')
+        apply_effects(RIG, [Effect(bad[0].id, {})], None) if register_user(bad) else None
+    with pytest.raises(InputError, match="enters"):
+        load_effects('[effect.x]\nenters = "elbow"\nexpression = "theta"\n')
+    with pytest.raises(InputError, match="bounds.c"):
+        load_effects('[effect.x]\nenters = "hub_torque"\nexpression = "c*theta"\nparams = {c = 1}\n')
+
+
+def test_simulate_and_sim_driver_inject_a_user_effect():
+    from drivers.sim import SimDriver, SimOptions
+    text = '[effect.drv]\nenters = "hub_torque"\nexpression = "-c * theta_dot * abs(theta_dot)"\n' \
+           'params = { c = 0.001 }\nbounds = { c = [0.0, 1.0] }\n'
+    opts = SimOptions(user_effects=[text], effects=["user:drv:c=0.01"], noise=False, seed=0)
+    SimDriver.check(RIG, opts)
+    n = 300
+    U = np.full(n, 0.5)
+    rec = simulate(RIG, U, n * RIG.sampling.period, ["user:drv:c=0.01"], noise=False)
+    from plant.simulate import Stepper
+    st = Stepper(RIG, ["user:drv:c=0.01"], noise=False)
+    ys = []
+    for k in range(n):
+        ys.append(st.measure().copy())
+        st.apply(0.5)
+    np.testing.assert_allclose(np.array(ys)[:, 1], rec["theta_dot"], rtol=1e-12, atol=1e-15)
+    nominal = simulate(RIG, U, n * RIG.sampling.period, [], noise=False)
+    assert rec["theta_dot"][-1] < nominal["theta_dot"][-1]  # the drag slows the hub
