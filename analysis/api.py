@@ -359,7 +359,7 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
             from analysis.terms import search
             progress(0.95, "searching the form of the missing term")
             t1 = time.perf_counter()
-            extra["terms"] = search(family, engine, [f.effect for f in disc.verdict], disc.final, disc.baseline,
+            extra["terms"] = search(family, engine, list(disc.verdict), disc.final, disc.baseline,
                                     disc.noise_floor, windows)
             extra["terms_searched"] = True
             extra["terms_s"] = time.perf_counter() - t1

@@ -38,7 +38,9 @@ from plant.effects import register_user
 from plant.effects.user import evaluate, term_effect
 
 THRESHOLD = 0.15       # STLSQ: a term must carry this fraction of ‖r₀‖
-MAX_CONFIRM = 4        # surviving terms re-fitted one by one
+MAX_CONFIRM = 3        # surviving terms re-fitted one by one
+RIDGE = 0.05           # STLSQ ridge on unit-norm columns
+GIVES_WAY = 0.2        # a verdict effect below this fraction of its value once the term is in: replaced
 COGGING_K = (2, 3, 4, 6, 8, 12, 16, 18, 24, 36)  # periods per revolution: pole-pair and slot counts
 
 
@@ -49,21 +51,22 @@ class Candidate:
     enters: str
     words: str        # the physics that would produce this form
     kind: str         # "torque" (scaled to the record's torque), "gain" (dimensionless)
+    sign: float = 1.0  # sign of the probe: −1 for forms that are dissipative or restoring with c < 0
 
 
 def dictionary(rig) -> list[Candidate]:
     """The candidate terms for a flexible-arm rig (spec §3.1: functions of the hub state, the command, sensors)."""
     out = [
         Candidate("drag", "theta_dot*abs(theta_dot)", "hub_torque",
-                  "quadratic in rate: aerodynamic drag on the beam", "torque"),
+                  "quadratic in rate: aerodynamic drag on the beam", "torque", -1.0),
         Candidate("cubic_rate", "theta_dot**3", "hub_torque",
-                  "cubic in rate: a damper or drag stiffening with speed", "torque"),
+                  "cubic in rate: a damper or drag stiffening with speed", "torque", -1.0),
         Candidate("spring", "theta", "hub_torque",
-                  "linear in angle: a spring to the base (a cable harness, a return spring)", "torque"),
+                  "linear in angle: a spring to the base (a cable harness, a return spring)", "torque", -1.0),
         Candidate("cubic_spring", "theta**3", "hub_torque",
-                  "cubic in angle: a hardening spring (a cable pulled taut)", "torque"),
+                  "cubic in angle: a hardening spring (a cable pulled taut)", "torque", -1.0),
         Candidate("stribeck", "sign(theta_dot)*exp(-abs(theta_dot)/0.1)", "hub_torque",
-                  "friction that falls off with speed (Stribeck): stiction above the Coulomb level", "torque"),
+                  "friction that falls off with speed (Stribeck): stiction above the Coulomb level", "torque", -1.0),
         Candidate("torque_gain", "torque", "delivered_torque",
                   "proportional to the command: a torque constant (or amplifier gain) off its datasheet value",
                   "gain"),
@@ -86,21 +89,25 @@ def dictionary(rig) -> list[Candidate]:
 def _probe(c: Candidate, data, family) -> tuple[float, float]:
     """(probe coefficient, bound): a term clearly visible in this record, and a wide physical range."""
     if c.kind == "gain":
-        return 0.05, 1.0
+        return 0.05 * c.sign, 1.0
     env = {"theta": data.Y[:, 0], "theta_dot": data.Y[:, 1], "torque": data.U[:, 0]}
     from plant.effects.user import parse_expression
     f = np.asarray(evaluate(parse_expression(c.expression), env), float)
     rms = float(np.sqrt(np.mean(f[np.isfinite(f)] ** 2))) if np.any(np.isfinite(f)) else 0.0
     tau = max(float(np.std(data.U[:, 0])), 0.01 * family.rig.motor.peak_torque)
     p = 0.05 * tau / max(rms, 1e-12)
-    return p, 200.0 * p
+    return c.sign * p, 200.0 * p
 
 
-def stlsq(J: np.ndarray, r: np.ndarray, threshold: float = THRESHOLD, max_iter: int = 10) -> np.ndarray:
-    """Sequentially thresholded least squares for r ≈ J ξ (columns of J any scale); returns ξ.
+def stlsq(J: np.ndarray, r: np.ndarray, threshold: float = THRESHOLD, max_iter: int = 10,
+          alpha: float = 0.0) -> np.ndarray:
+    """Sequentially thresholded (ridge) least squares for r ≈ J ξ (columns of J any scale); returns ξ.
 
     A coefficient is dropped when its column's contribution ‖J_j ξ_j‖ is below
-    ``threshold``·‖r‖; the others are refitted by least squares, until the support is stable.
+    ``threshold``·‖r‖; the others are refitted by least squares (with a ridge
+    ``alpha`` on the unit-norm columns, as pysindy's STLSQ: nearly collinear forms —
+    θ and sin 2θ over a small swing — must not buy a fit with huge cancelling
+    coefficients), until the support is stable.
     """
     norms = np.linalg.norm(J, axis=0)
     ok = norms > 0
@@ -112,7 +119,11 @@ def stlsq(J: np.ndarray, r: np.ndarray, threshold: float = THRESHOLD, max_iter: 
         xi[:] = 0.0
         if not keep.any():
             break
-        sol, *_ = np.linalg.lstsq(Jn[:, keep], r, rcond=None)
+        A = Jn[:, keep]
+        if alpha > 0.0:
+            sol = np.linalg.solve(A.T @ A + alpha * np.eye(A.shape[1]), A.T @ r)
+        else:
+            sol, *_ = np.linalg.lstsq(A, r, rcond=None)
         xi[keep] = sol
         new = keep & (np.abs(xi) >= threshold * rn)
         if np.array_equal(new, keep):
@@ -122,8 +133,14 @@ def stlsq(J: np.ndarray, r: np.ndarray, threshold: float = THRESHOLD, max_iter: 
     return np.where(ok, xi / np.where(ok, norms, 1.0), 0.0)
 
 
-def search(family, engine, base_effects, cur_ev, baseline_ev, noise_floor, windows_fn=None) -> list[dict]:
-    """Candidate terms the data supports, best first (spec §3.1 ``terms``); see the module docstring."""
+def search(family, engine, verdict, cur_ev, baseline_ev, noise_floor, windows_fn=None) -> list[dict]:
+    """Candidate terms the data supports, best first (spec §3.1 ``terms``); see the module docstring.
+
+    ``verdict``: the library's fits (``discover.Fit``) of the model ``cur_ev``. Each term's
+    ``replaces`` lists the verdict's effects that collapse (below ``GIVES_WAY`` of their value)
+    once the term is fitted with them: the library effect stood in for the term.
+    """
+    base_effects = [f.effect for f in verdict]
     data = family.data
     cands = dictionary(family.rig)
     ues = []
@@ -146,34 +163,77 @@ def search(family, engine, base_effects, cur_ev, baseline_ev, noise_floor, windo
     cols = engine.map(column, range(len(ues)))
     J = np.column_stack(cols)
     J[:, ~np.all(np.isfinite(J), axis=0)] = 0.0
-    xi = stlsq(J, -r0)
-    contrib = np.abs(xi) * np.linalg.norm(J, axis=0)
-    order = [i for i in np.argsort(-contrib) if xi[i] != 0.0][:MAX_CONFIRM]
+    # the verdict's own (smooth) parameters are free too: a library effect that stood in for the missing
+    # term (viscous friction for drag) must be able to give way, or the term's column looks useless
+    L = _library_columns(engine, verdict, ctx, r0)
+    if L.shape[1]:
+        Q, _ = np.linalg.qr(L)
+        r_p = r0 - Q @ (Q.T @ r0)
+        J_p = J - Q @ (Q.T @ J)
+    else:
+        r_p, J_p = r0, J
+    xi = stlsq(J_p, -r_p, alpha=RIDGE)
+    nrm = np.maximum(np.linalg.norm(J_p, axis=0), 1e-300)
+    alone = (J_p.T @ r_p) ** 2 / (nrm**2 * max(float(r_p @ r_p), 1e-300))  # partial R² of each term alone
+    order = sorted((i for i in range(len(ues)) if xi[i] != 0.0), key=lambda i: -alone[i])[:MAX_CONFIRM]
 
     def confirm(i):
         sig = sigs[i]
-        f0 = discover.finalize(discover.Fit(sig, np.array([xi[i]]), np.inf, np.zeros(2), None), ctx)
+        c1 = float(-(J_p[:, i] @ r_p) / nrm[i] ** 2)  # the term's coefficient alone (beside the verdict)
+        lo, hi = sig.bounds(ctx)
+        f0 = discover.finalize(discover.Fit(sig, np.clip([c1], lo, hi), np.inf, np.zeros(2), None), ctx)
         ev0 = engine.evaluate([*base_effects, f0.effect])
         start = discover.finalize(discover.Fit(sig, f0.vector, ev0.cost, ev0.cost_halves, ev0), ctx)
-        scr = discover.finalize(discover.screen(engine, base_effects, sig, ctx, r0), ctx)
-        best = start if start.cost <= scr.cost else scr
-        fit = discover.finalize(discover.refine(engine, base_effects, best, ctx, r0), ctx)
-        return i, fit
+        fit = discover.finalize(discover.refine(engine, base_effects, start, ctx, r0), ctx)
+        joint = [fit]
+        if verdict and all(f.sig.smooth for f in verdict):
+            joint = discover._joint_refit(engine, [*verdict, fit], ctx)
+            jev = engine.evaluate([g.effect for g in joint])
+            if jev.cost < fit.cost:
+                fit = joint[-1]
+                fit.cost, fit.halves, fit.evaluation = jev.cost, jev.cost_halves, jev
+            else:
+                joint = [*verdict, fit]
+        return i, fit, joint
 
     out = []
-    for i, fit in engine.map(confirm, order):
+    for i, fit, joint in engine.map(confirm, order):
         ok = discover.significant(cur_ev, fit.evaluation, noise_floor) and not discover.negligible(fit, ctx)
         if not ok:
             continue
         c = cands[i]
         sd = None if fit.vector_sigma is None else float(fit.vector_sigma[0])
+        gives_way = []
+        for old, new in zip(verdict, joint[:-1]):
+            if old.sig.smooth and np.linalg.norm(new.vector) < GIVES_WAY * np.linalg.norm(old.vector):
+                gives_way.append(old.sig.id)
         out.append({"expression": c.expression, "enters": c.enters, "coefficient": float(fit.vector[0]),
                     "uncertainty": sd, "error_reduction": round(discover.error_reduction(cur_ev.cost, fit.cost), 4),
                     "error_reduction_of_baseline": round(discover.error_reduction(baseline_ev.cost, fit.cost), 4),
                     "physics": c.words, "regression_coefficient": float(xi[i]),
+                    "replaces": gives_way,
                     "effect_file": _effect_text(c, float(fit.vector[0]), ues[i].bounds["c"])})
     out.sort(key=lambda d: -d["error_reduction"])
     return out
+
+
+def _library_columns(engine, verdict, ctx, r0) -> np.ndarray:
+    """Sensitivity columns of the verdict's smooth parameters at their fitted values."""
+    cols = []
+    effects = [f.effect for f in verdict]
+    for k, f in enumerate(verdict):
+        if not f.sig.smooth:
+            continue
+        lo, hi = f.sig.bounds(ctx)
+        probe = np.abs(f.sig.probe(ctx))
+        for j in range(f.vector.size):
+            h = max(0.05 * abs(f.vector[j]), 0.05 * probe[j], 1e-12)
+            w = f.vector.copy()
+            w[j] = w[j] + h if w[j] + h <= hi[j] else w[j] - h
+            e = discover.Effect(f.sig.id, f.sig.to_params(w, ctx))
+            ev = engine.evaluate([*effects[:k], e, *effects[k + 1:]])
+            cols.append((ev.residual - r0) / (w[j] - f.vector[j]))
+    return np.column_stack(cols) if cols else np.zeros((r0.size, 0))
 
 
 def _effect_text(c: Candidate, value: float, bounds) -> str:

@@ -108,7 +108,7 @@ class AnalysisJobs:
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
-    def start(self, session_id: str) -> Job:
+    def start(self, session_id: str, user_effects=()) -> Job:
         store = self._store()
         if store is None:
             raise InputError("sessions are not available on this server")
@@ -116,7 +116,7 @@ class AnalysisJobs:
         job = Job(uuid.uuid4().hex, session_id)
         with self._lock:
             self._jobs[job.id] = job
-        self._pool.submit(self._run, job)
+        self._pool.submit(self._run, job, list(user_effects))
         return job
 
     def get(self, job_id: str) -> Job:
@@ -125,7 +125,7 @@ class AnalysisJobs:
         except KeyError:
             raise JobNotFound(job_id) from None
 
-    def _run(self, job: Job) -> None:
+    def _run(self, job: Job, user_effects=()) -> None:
         from analysis.api import analyze
 
         job.state, job.message = "running", "reading the session"
@@ -137,7 +137,7 @@ class AnalysisJobs:
             store = self._store()
             rig, rec, notes = session_record(store, job.session_id)
             job.notes = notes
-            res = analyze(rig, rec, progress=progress)
+            res = analyze(rig, rec, progress=progress, user_effects=user_effects)
             out = res.to_json()
             out["session"] = job.session_id
             out["notes"] = notes

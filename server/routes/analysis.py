@@ -73,11 +73,23 @@ class ProgrammeIn(BaseModel):
     time_scale: float = Field(1.0, ge=0.1, le=1.0, description="run the programme this much faster in time")
 
 
+class AnalysisIn(BaseModel):
+    """Optional body of an analysis request: user effects (spec §3.2) to fit beside the library."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    effects: str | None = Field(None, max_length=20000,
+                                description="a user effect file's TOML text ([effect.NAME] tables, spec §3.2)")
+
+
 @router.post("/api/sessions/{session_id}/analysis", status_code=status.HTTP_202_ACCEPTED,
              summary="analyse a session (live or imported): returns a job")
-def start_analysis(session_id: str, request: Request, _: Viewer) -> dict[str, Any]:
+def start_analysis(session_id: str, request: Request, _: Viewer, body: AnalysisIn | None = None) -> dict[str, Any]:
+    from plant.effects.user import load_effects
+
+    user = load_effects(body.effects, source="effects") if body and body.effects else []  # 422 naming the token
     with _session_404():
-        return _jobs(request).start(session_id).view()
+        return _jobs(request).start(session_id, user_effects=user).view()
 
 
 @router.get("/api/analysis/{job_id}", summary="progress of an analysis job, then its result (spec §3)")
