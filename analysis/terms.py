@@ -175,7 +175,12 @@ def search(family, engine, verdict, cur_ev, baseline_ev, noise_floor, windows_fn
     xi = stlsq(J_p, -r_p, alpha=RIDGE)
     nrm = np.maximum(np.linalg.norm(J_p, axis=0), 1e-300)
     alone = (J_p.T @ r_p) ** 2 / (nrm**2 * max(float(r_p @ r_p), 1e-300))  # partial R² of each term alone
-    order = sorted((i for i in range(len(ues)) if xi[i] != 0.0), key=lambda i: -alone[i])[:MAX_CONFIRM]
+    # the sparse fit's support, strongest alone first, and the strongest single forms beside it (a form
+    # the verdict's columns nearly mimic may lose its place in the support to a cousin that mixes with them)
+    support = sorted((i for i in range(len(ues)) if xi[i] != 0.0), key=lambda i: -alone[i])
+    top = [int(i) for i in np.argsort(-alone)[:2]]
+    order = list(dict.fromkeys(support[:2] + top + support[2:]))[:MAX_CONFIRM]
+    search.last = {"keys": [c.key for c in cands], "xi": xi, "alone": alone, "order": order}
 
     def confirm(i):
         sig = sigs[i]

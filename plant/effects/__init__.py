@@ -87,17 +87,17 @@ def register_user(effects) -> list[EffectDef]:
     return [register(ue.definition, replace=True) for ue in effects]
 
 
-def effects_for(kind: str) -> list[EffectDef]:
-    """The effects that apply to a rig kind, in library order (built-ins, plugins, user effects)."""
+def effects_for(kind: str, user: bool = False) -> list[EffectDef]:
+    """The effects that apply to a rig kind, in library order: built-ins and plugins (and user effects if ``user``)."""
     load_plugins()
-    return [e for e in REGISTRY.values() if kind in e.kinds]
+    return [e for e in REGISTRY.values() if kind in e.kinds and (user or not e.id.startswith("user:"))]
 
 
 def get_effect(effect_id: str, kind: str) -> EffectDef:
     load_plugins()
     e = REGISTRY.get(effect_id)
     if e is None or kind not in e.kinds:
-        ids = ", ".join(x.id for x in effects_for(kind))
+        ids = ", ".join(x.id for x in effects_for(kind, user=True))
         if effect_id.startswith("user:"):
             raise InputError(f"effect {effect_id!r}: no such user effect is loaded (give its file with "
                              f"--effects FILE.toml); known: {ids}")

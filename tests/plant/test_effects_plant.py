@@ -288,7 +288,10 @@ def test_user_quadratic_drag_against_the_analytic_decay():
     t = np.arange(n) * rigid.sampling.period
     exact = w0 / (1.0 + 0.006 * w0 * t / J)
     assert exact[-1] < 0.7 * w0
-    np.testing.assert_allclose(Y[:, 1], exact, rtol=2e-5)
+    # the drag at the hub rings the (very stiff) beam a little: the hub rate follows the rigid body's
+    # decay to 5e-4, and its mean over the last 50 ms to 1e-4
+    np.testing.assert_allclose(Y[:, 1], exact, rtol=5e-4)
+    assert np.mean(Y[-50:, 1]) == pytest.approx(np.mean(exact[-50:]), rel=1e-4)
 
 
 def test_user_torque_gain_and_gauge_gain():
@@ -320,17 +323,21 @@ def test_simulate_and_sim_driver_inject_a_user_effect():
     from drivers.sim import SimDriver, SimOptions
     text = '[effect.drv]\nenters = "hub_torque"\nexpression = "-c * theta_dot * abs(theta_dot)"\n' \
            'params = { c = 0.001 }\nbounds = { c = [0.0, 1.0] }\n'
-    opts = SimOptions(user_effects=[text], effects=["user:drv:c=0.01"], noise=False, seed=0)
+    opts = SimOptions(user_effects=[text], effects=["user:drv:c=0.1"], noise=False, seed=0)
     SimDriver.check(RIG, opts)
+    drv = SimDriver(RIG, opts)
+    drv._open()
+    assert len(drv.stepper.truth.user_terms) == 1
+    drv._close()
     n = 300
     U = np.full(n, 0.5)
-    rec = simulate(RIG, U, n * RIG.sampling.period, ["user:drv:c=0.01"], noise=False)
+    rec = simulate(RIG, U, n * RIG.sampling.period, ["user:drv:c=0.1"], noise=False)
     from plant.simulate import Stepper
-    st = Stepper(RIG, ["user:drv:c=0.01"], noise=False)
+    st = Stepper(RIG, ["user:drv:c=0.1"], noise=False)
     ys = []
     for k in range(n):
         ys.append(st.measure().copy())
         st.apply(0.5)
     np.testing.assert_allclose(np.array(ys)[:, 1], rec["theta_dot"], rtol=1e-12, atol=1e-15)
     nominal = simulate(RIG, U, n * RIG.sampling.period, [], noise=False)
-    assert rec["theta_dot"][-1] < nominal["theta_dot"][-1]  # the drag slows the hub
+    assert rec["theta"][-1] < nominal["theta"][-1] - 1e-3  # the drag slows the hub
