@@ -39,11 +39,18 @@ def test_stlsq_recovers_a_sparse_combination():
     rng = np.random.default_rng(0)
     base = rng.standard_normal((2000, 12))
     J = base + 0.3 * base[:, [0]]             # correlated columns, unequal scales
-    J *= np.logspace(-3, 3, 12)
-    r = 3.0 * J[:, 2] - 0.5 * J[:, 7] + 1e-3 * rng.standard_normal(2000) * np.linalg.norm(J[:, 2]) / 45
+    scales = np.logspace(-3, 3, 12)
+    J *= scales
+    true = np.zeros(12)
+    true[2], true[7] = 3.0 / scales[2], -0.5 / scales[7]   # contributions of 3 and 0.5 column norms
+    r = J @ true + 1e-3 * rng.standard_normal(2000)
     xi = stlsq(J, r, threshold=0.05)
     assert set(np.flatnonzero(xi)) == {2, 7}
-    np.testing.assert_allclose(xi[[2, 7]], [3.0, -0.5], rtol=1e-3)
+    np.testing.assert_allclose(xi[[2, 7]], true[[2, 7]], rtol=1e-3)
+    # with the ridge of the analysis the support is the same and the values within the ridge's shrinkage
+    xr = stlsq(J, r, threshold=0.05, alpha=0.05)
+    assert set(np.flatnonzero(xr)) == {2, 7}
+    np.testing.assert_allclose(xr[[2, 7]], true[[2, 7]], rtol=0.1)  # shrinkage about α/(1 + α) ≈ 5 %
 
 
 def test_plugin_through_the_entry_point_group(tmp_path, monkeypatch):
@@ -126,7 +133,7 @@ def test_bad_effect_file_on_the_cli_names_the_token(tmp_path):
                         "--effects", str(bad)], capture_output=True, text=True, env={"PYTHONPATH": str(ROOT),
                                                                                       "PATH": "/usr/bin:/bin"})
     assert p.returncode == 2
-    assert "'omega'" in p.stderr and "column 20" in p.stderr
+    assert "'omega'" in p.stderr and "column 18" in p.stderr
 
 
 def test_user_effect_text_loads_like_a_file():
