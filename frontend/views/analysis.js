@@ -241,7 +241,7 @@ class AnalysisPage {
         : 'No effect of the library removes a significant part of the error.'));
     }
     if (r.explained && r.verdict.length) out.push(h('p', { class: 'ok-text' }, 'With these the model explains the record within its noise.'));
-    if (!r.explained && r.unexplained) out.push(h('p', { class: 'warning', id: 'unexplained' }, r.unexplained));
+    if (!r.explained && r.unexplained) out.push(h('p', { class: 'warning', id: 'unexplained' }, r.unexplained.text ?? r.unexplained));
     const span = r.span ?? r.notes?.span;
     if (span) out.push(h('p', { class: 'help' }, `Analysed from ${span.from_s.toFixed(2)} s to ${span.to_s.toFixed(2)} s: ${span.reason}.`));
     return out;
