@@ -139,3 +139,22 @@ def test_bad_effect_file_on_the_cli_names_the_token(tmp_path):
 def test_user_effect_text_loads_like_a_file():
     ues = load_effects(EXAMPLE.read_text())
     assert [u.id for u in ues] == ["user:aero_drag", "user:gauge2_gain"]
+
+
+def test_analysis_route_takes_a_user_effect_text(tmp_path):
+    """REST side for the dashboard's editor: the request body carries §3.2 text; a bad one is a 422 naming the token."""
+    sys.path.insert(0, str(ROOT / "tests" / "server"))
+    from fastapi.testclient import TestClient
+    from srvhelp import VI, controllers, make_settings
+
+    from server.app import create_app
+
+    app = create_app(make_settings(tmp_path), controllers=controllers())
+    bad = '[effect.x]\nenters = "hub_torque"\nexpression = "-c * theta_dot * omega"\n' \
+          'params = { c = 0.001 }\nbounds = { c = [0.0, 1.0] }\n'
+    with TestClient(app) as c:
+        r = c.post("/api/sessions/nosuch/analysis", headers=VI, json={"effects": bad})
+        assert r.status_code == 422 and "'omega'" in r.text and "column 18" in r.text
+        r = c.post("/api/sessions/nosuch/analysis", headers=VI, json={"effects": EXAMPLE.read_text()})
+        assert r.status_code == 404  # the text is fine; the session is not
+        assert c.post("/api/sessions/nosuch/analysis", headers=VI).status_code == 404  # no body: as before
