@@ -10,16 +10,21 @@ a dictionary of candidate terms (below) is searched:
    c. This is the residual of the Kalman-filtered model linearised in each
    coefficient, exact for terms that are small (``discover.screen`` does the
    same for library effects).
-2. *Sparse regression.* Sequentially thresholded least squares (STLSQ, the
-   algorithm of pysindy's ``STLSQ``; our own implementation — pysindy is not
-   installed) on r₀ ≈ −J ξ with unit-norm columns: coefficients whose
-   contribution is below ``THRESHOLD`` of ‖r₀‖ are zeroed and the rest refitted,
-   until the support stops changing.
-3. *Confirmation.* Each surviving term is fitted on its own, as a one-parameter
-   user effect, by the library's fitting (``discover.screen`` and ``refine``:
-   bounded least squares on the re-simulated record) and kept only if it passes
-   the library's significance rule (``discover.significant``, both halves of
-   the record) and is not negligible.
+2. *Sparse regression.* The verdict's own smooth parameters get columns too
+   and are projected out (a library effect that stood in for the missing term,
+   viscous friction for air drag, must be free to give way). Then sequentially
+   thresholded ridge least squares (the algorithm of pysindy's ``STLSQ``; our own
+   implementation — pysindy is not installed) on r₀ ≈ −J ξ with unit-norm
+   columns: coefficients whose contribution is below ``THRESHOLD`` of ‖r₀‖ are
+   zeroed and the rest refitted, until the support stops changing.
+3. *Confirmation.* Up to ``MAX_CONFIRM`` terms — the support, strongest alone
+   first, and the two strongest single forms — are each fitted as a
+   one-parameter user effect by the library's fitting (``discover.refine`` on
+   the re-simulated record), then jointly with the verdict's effects
+   (``discover._joint_refit``), and kept only if the model with them passes the
+   library's significance rule against the model with the verdict
+   (``discover.significant``, both halves of the record) and the term is not
+   negligible. ``replaces`` names verdict effects that collapse once it is in.
 
 The dictionary holds no library effect: viscous (θ̇) and Coulomb (sign θ̇)
 friction, a tilted base (sin θ, cos θ of the first harmonic) and strain offsets
