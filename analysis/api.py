@@ -119,6 +119,8 @@ class AnalysisResult:
         out["failures"] = {"baseline": self.failures(base), "final": self.failures(disc.final)}
         if self.extra.get("span"):
             out["span"] = self.extra["span"]
+        if "terms_error" in self.extra:
+            out["terms_error"] = self.extra["terms_error"]
         if "terms_s" in self.extra:
             out["terms_s"] = round(self.extra["terms_s"], 3)
         out["evaluations"] = disc.evaluations
@@ -359,9 +361,12 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
             from analysis.terms import search
             progress(0.95, "searching the form of the missing term")
             t1 = time.perf_counter()
-            extra["terms"] = search(family, engine, list(disc.verdict), disc.final, disc.baseline,
-                                    disc.noise_floor, windows)
-            extra["terms_searched"] = True
+            try:
+                extra["terms"] = search(family, engine, list(disc.verdict), disc.final, disc.baseline,
+                                        disc.noise_floor, windows)
+                extra["terms_searched"] = True
+            except (np.linalg.LinAlgError, ValueError) as exc:  # the search must not sink the library's answer
+                extra["terms"], extra["terms_error"] = [], f"term search failed: {exc}"
             extra["terms_s"] = time.perf_counter() - t1
     finally:
         engine.close()

@@ -108,13 +108,18 @@ def main(n: int = 10, seed: int = 1) -> dict:
         case = make_case(rng, rig)
         rec = record(rig, case)
         t0 = time.perf_counter()
-        out = analyze(rig, rec).to_json()
-        t1 = time.perf_counter()
+        try:
+            out = analyze(rig, rec).to_json()
+            t1 = time.perf_counter()
+            out2 = analyze(rig, rec, user_effects=[ues[case["name"]]], terms=False).to_json()
+        except Exception as exc:  # counted, not hidden: a record the analysis cannot take
+            rows.append({"case": {k: v for k, v in case.items() if k != "forms"}, "error": repr(exc)})
+            print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+            continue
         lib_ids = {e.split(":")[0] for e in case["library"]}
         wrong = [v for v in out["verdict"] if v not in lib_ids]
         terms = out.get("unexplained", {}).get("terms", []) if not out["explained"] else []
         first = (terms[0]["expression"], terms[0]["enters"]) if terms else None
-        out2 = analyze(rig, rec, user_effects=[ues[case["name"]]], terms=False).to_json()
         fitted = next((e["params"][case["param"]] for e in out2["effects"] if e["effect"] == f"user:{case['name']}"),
                       None)
         rows.append({"case": {k: v for k, v in case.items() if k != "forms"}, "explained": out["explained"],
@@ -124,9 +129,12 @@ def main(n: int = 10, seed: int = 1) -> dict:
                      "rel_error": None if fitted is None else abs(fitted - case["value"]) / case["value"],
                      "analyze_s": round(t1 - t0, 2)})
         print(json.dumps(rows[-1]), file=sys.stderr, flush=True)
+    failed = [r for r in rows if "error" in r]
+    rows = [r for r in rows if "error" not in r]
+    n = max(len(rows), 1)
     errs = [r["rel_error"] for r in rows if r["rel_error"] is not None]
     summary = {
-        "records": n, "seed": seed,
+        "records": len(rows), "failed": len(failed), "seed": seed,
         "called_explained": sum(r["explained"] for r in rows) / n,
         "wrong_library_named": sum(bool(r["wrong_library"]) for r in rows) / n,
         "first_term_right_form": sum(r["first_term_right"] for r in rows) / n,
