@@ -254,8 +254,91 @@ class _Reader:
             if default is ...:
                 raise self.fail(full, None, rule or _RULES[kind])
             return default
-        v = tab[key]
-        return _check(full, v, kind, self)
+        v = _check(full, tab[key], kind, self)
+        check_range(full, v, self.source)
+        return v
+
+
+@dataclass(frozen=True)
+class Range:
+    """The physically sensible values of one rig key: ``lo <= value <= hi`` in ``unit``.
+
+    Wide enough for any bench rig (a tenfold margin beyond the thesis's and the
+    spec's rigs), narrow enough that a typo by orders of magnitude (``1e12`` for
+    ``1e3``) is refused when the file is read, not when the loop allocates its ring.
+    """
+
+    lo: float
+    hi: float
+    unit: str
+
+    def text(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        return f"must be between {self.lo:g} and {self.hi:g}{unit}"
+
+
+#: key → range with units, checked for every value read (lists: every element). A key that
+#: is not listed has only its kind's rule (> 0, >= 0, …). docs/rigs.md explains the choices.
+RANGES: dict[str, Range] = {
+    # flexible arm
+    "arm.length": Range(0.01, 20.0, "m"),
+    "arm.width": Range(1e-4, 1.0, "m"),
+    "arm.thickness": Range(1e-5, 0.1, "m"),
+    "arm.youngs_modulus": Range(1e6, 1e12, "Pa"),
+    "arm.density": Range(10.0, 25000.0, "kg/m³"),
+    "hub.inertia": Range(1e-9, 100.0, "kg m²"),
+    "tip.mass": Range(0.0, 100.0, "kg"),
+    "tip.inertia": Range(0.0, 10.0, "kg m²"),
+    "motor.torque_constant": Range(1e-4, 100.0, "N m/A"),
+    "motor.back_emf_constant": Range(1e-4, 100.0, "V s/rad"),
+    "motor.resistance": Range(1e-4, 1e4, "Ω"),
+    "motor.inductance": Range(1e-9, 10.0, "H"),
+    "motor.peak_torque": Range(1e-4, 1e4, "N m"),
+    "motor.continuous_torque": Range(1e-4, 1e4, "N m"),
+    "motor.friction_torque_max": Range(0.0, 1e3, "N m"),
+    "motor.rotor_inertia": Range(1e-10, 100.0, "kg m²"),
+    "gauges.positions": Range(1e-4, 20.0, "m"),
+    "sensors.encoder_counts": Range(4, 2**32, "counts/rev"),
+    "sensors.tach_noise": Range(0.0, 100.0, "rad/s"),
+    "sensors.strain_noise": Range(0.0, 1e-2, ""),
+    "model.modes": Range(1, 10, "modes"),
+    # both kinds: the loop allocates its ring and its schedule from the rate
+    "sampling.rate": Range(1.0, 20000.0, "Hz"),
+    # SCARA
+    "link1.length": Range(1e-3, 10.0, "m"),
+    "link1.mass": Range(0.0, 1000.0, "kg"),
+    "link1.com": Range(0.0, 10.0, "m"),
+    "link1.inertia": Range(0.0, 1000.0, "kg m²"),
+    "link1.end_mass": Range(0.0, 1000.0, "kg"),
+    "link2.length": Range(1e-3, 10.0, "m"),
+    "link2.mass": Range(0.0, 1000.0, "kg"),
+    "link2.com": Range(0.0, 10.0, "m"),
+    "link2.inertia": Range(0.0, 1000.0, "kg m²"),
+    "link2.end_mass": Range(0.0, 1000.0, "kg"),
+    "link3.mass": Range(1e-3, 1000.0, "kg"),
+    "link3.stroke": Range(1e-3, 10.0, "m"),
+    "link3.inertia": Range(0.0, 100.0, "kg m²"),
+    "limits.theta1": Range(-2 * math.pi, 2 * math.pi, "rad"),
+    "limits.theta2": Range(-2 * math.pi, 2 * math.pi, "rad"),
+    "limits.tau1": Range(1e-3, 1e5, "N m"),
+    "limits.tau2": Range(1e-3, 1e5, "N m"),
+    "limits.f3": Range(1e-3, 1e5, "N"),
+    "environment.gravity": Range(0.0, 30.0, "m/s²"),
+    "sensors.velocity_noise": Range(0.0, 10.0, "rad/s or m/s"),
+    "sensors.d3_resolution": Range(0.0, 1e-2, "m"),
+}
+
+
+def check_range(key: str, value: Any, source: str | None = None) -> None:
+    """Raise RigError naming key, value, unit and range when ``value`` (or an element) is outside ``RANGES[key]``."""
+    rng = RANGES.get(key)
+    if rng is None or value is None or isinstance(value, str):
+        return
+    values = value if isinstance(value, (tuple, list)) else (value,)
+    for k, v in enumerate(values):
+        if not rng.lo <= v <= rng.hi:
+            where = f"{key}[{k}]" if len(values) > 1 or isinstance(value, (tuple, list)) else key
+            raise RigError(where, v, rng.text(), source)
 
 
 _RULES = {
