@@ -75,10 +75,24 @@ export class Api {
   /** Use this token for REST, WebSockets and the 3D view (its relay reads the same-site cookie). */
   setToken(token) {
     this.token = token;
-    if (token) {
-      sessionStorage.setItem(TOKEN_KEY, token);
-      document.cookie = `${TOKEN_KEY}=${encodeURIComponent(token)}; path=/; SameSite=Strict`;
-    }
+    if (token) sessionStorage.setItem(TOKEN_KEY, token);
+    this.socketCookie();
+  }
+
+  /**
+   * WebSockets authenticate with the same-site cookie, never a token in the URL (URLs end up in
+   * access logs, history and Referer headers). Called before every socket opens, so this tab's
+   * token is the one sent even when another tab has set a different one since.
+   */
+  socketCookie() {
+    if (this.token) document.cookie = `${TOKEN_KEY}=${encodeURIComponent(this.token)}; path=/; SameSite=Strict`;
+  }
+
+  /** `ws(s)://host/path?query` for a WebSocket of this server (no token: see socketCookie). */
+  socketUrl(path, query) {
+    this.socketCookie();
+    const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
+    return `${proto}//${location.host}${withQuery(path, query)}`;
   }
 
   /** @returns {Record<string,string>} */
@@ -119,10 +133,9 @@ export class Api {
    * @param {StreamHandlers} handlers
    */
   stream(params, handlers) {
-    const q = { ...params, token: this.token };
+    const q = { ...params };
     if (params.channels) q.channels = params.channels.join(',');
-    const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
-    return new TelemetryStream(`${proto}//${location.host}${withQuery('/ws/telemetry', q)}`, handlers);
+    return new TelemetryStream(this.socketUrl('/ws/telemetry', q), handlers);
   }
 
   /**

@@ -36,6 +36,16 @@ TICK_ONLY = ("t", "cycle", "period", "lateness", "t_loop")
 KEEP_RESULTS = 4
 
 
+#: queued + running jobs at most; one more is a 429 (each holds a session's samples while it runs)
+MAX_PENDING = 8
+#: finished jobs kept for GET /api/analysis/{job} (oldest forgotten first)
+KEEP_JOBS = 64
+
+
+class QueueFull(RuntimeError):
+    """The job queue holds MAX_PENDING jobs: try again when one has finished (HTTP 429)."""
+
+
 class JobNotFound(KeyError):
     def __str__(self) -> str:
         return f"no analysis job {self.args[0]!r}"
@@ -84,10 +94,12 @@ class Job:
     error: str | None = None
     notes: dict = field(default_factory=dict)
     analysis_id: int | None = None
+    keep: bool = True              # store the result with the session (operator); False: in memory only
 
     def view(self, with_result: bool = True) -> dict:
         out = {"id": self.id, "session": self.session_id, "state": self.state, "progress": round(self.progress, 3),
-               "message": self.message, "notes": self.notes, "analysis_id": self.analysis_id}
+               "message": self.message, "notes": self.notes, "analysis_id": self.analysis_id,
+               "stored": self.keep}
         if self.error:
             out["error"] = self.error
         if with_result and self.result is not None:
@@ -98,8 +110,9 @@ class Job:
 class AnalysisJobs:
     """Queue of analysis jobs and the recent results (one worker: analyses are CPU-bound)."""
 
-    def __init__(self, store_getter, workers: int = 1):
+    def __init__(self, store_getter, workers: int = 1, max_pending: int = MAX_PENDING):
         self._store = store_getter
+        self.max_pending = max_pending
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="analysis")
         self._jobs: dict[str, Job] = {}
         self._results: OrderedDict[str, Any] = OrderedDict()   # session id → AnalysisResult
@@ -108,14 +121,32 @@ class AnalysisJobs:
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
 
-    def start(self, session_id: str) -> Job:
+    def start(self, session_id: str, keep: bool = True) -> Job:
+        """Queue an analysis of ``session_id``.
+
+        ``keep``: store the result with the session (the operator's analyses). A viewer's
+        (``keep=False``) is computed and shown, held in memory with its job only, never
+        written to the store: a read-only token cannot grow the database. The same session
+        queued twice the same way returns the pending job; more than ``max_pending``
+        pending jobs raise QueueFull.
+        """
         store = self._store()
         if store is None:
             raise InputError("sessions are not available on this server")
         store.get_session(session_id)  # 404 before anything is queued
-        job = Job(uuid.uuid4().hex, session_id)
         with self._lock:
+            pending = [j for j in self._jobs.values() if j.state in ("queued", "running")]
+            for j in pending:
+                if j.session_id == session_id and j.keep == keep:
+                    return j
+            if len(pending) >= self.max_pending:
+                raise QueueFull(f"{len(pending)} analyses are queued or running (at most {self.max_pending}); "
+                                "try again when one has finished")
+            job = Job(uuid.uuid4().hex, session_id, keep=keep)
             self._jobs[job.id] = job
+            done = [k for k, j in self._jobs.items() if j.state in ("done", "failed")]
+            for k in done[:max(0, len(done) - KEEP_JOBS)]:
+                del self._jobs[k]
         self._pool.submit(self._run, job)
         return job
 
@@ -141,7 +172,8 @@ class AnalysisJobs:
             out = res.to_json()
             out["session"] = job.session_id
             out["notes"] = notes
-            job.analysis_id = store.attach_analysis(job.session_id, out)
+            if job.keep:
+                job.analysis_id = store.attach_analysis(job.session_id, out)
             with self._lock:
                 self._results[job.session_id] = res
                 self._results.move_to_end(job.session_id)

@@ -60,6 +60,9 @@ def run_serve(args: argparse.Namespace) -> int:
               "command the rigs; tokens travel in clear text without TLS", file=sys.stderr)
     config = uvicorn.Config(app, host=settings.host, port=settings.port, log_level=args.log_level,
                             ws="websockets-sansio")
+    from server.auth import install_redaction
+
+    install_redaction()   # after uvicorn's logging set-up: no ?token= of an older client reaches the log
     uvicorn.Server(config).run(sockets=[sock])
     return 0
 

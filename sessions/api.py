@@ -16,7 +16,8 @@ from typing import Annotated, Any, Callable, Literal
 
 import numpy as np
 import sqlalchemy as sa
-from fastapi import APIRouter, Depends, File, Form, HTTPException, Query, UploadFile
+from fastapi import APIRouter, Depends, File, Form, HTTPException, Query, Request, UploadFile
+from fastapi.routing import APIRoute
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from plant.errors import InputError, MeasurementError, RigError
@@ -28,6 +29,8 @@ log = logging.getLogger(__name__)
 
 MAX_UPLOAD_BYTES = 256 * 2**20
 MAX_POINTS = 20000
+#: s: the bound on a time in a query (about 31 years: any session clock; NaN, ±inf and 1e308 are 422s)
+MAX_TIME_S = 1e9
 
 
 def input_error_detail(exc: InputError, field: str) -> list[dict[str, Any]]:
@@ -38,6 +41,42 @@ def input_error_detail(exc: InputError, field: str) -> list[dict[str, Any]]:
     elif isinstance(exc, RigError):
         d.update(type="rig_error", key=exc.key, rule=exc.rule)
     return [d]
+
+
+def bounded_route(limit: int) -> type[APIRoute]:
+    """A route class that refuses a request body over ``limit`` bytes (plus multipart framing) with 413
+    *before* the body is parsed: FastAPI spools a whole multipart upload to disk before any
+    dependency runs, so a check in the handler would come after an unbounded upload was stored.
+    A declared ``Content-Length`` is checked at once; a chunked body is counted as it arrives."""
+    slack = 64 * 1024   # multipart boundaries and part headers
+
+    def too_large() -> HTTPException:
+        return HTTPException(413, f"upload larger than {limit // 2**20} MiB ({limit} bytes); split the measurement")
+
+    class Bounded(APIRoute):
+        def get_route_handler(self):
+            handler = super().get_route_handler()
+
+            async def bounded(request: Request):
+                declared = request.headers.get("content-length")
+                if declared is not None and (not declared.isdigit() or int(declared) > limit + slack):
+                    raise too_large()
+                seen = 0
+                receive = request.receive
+
+                async def counting():
+                    nonlocal seen
+                    msg = await receive()
+                    seen += len(msg.get("body", b""))
+                    if seen > limit + slack:
+                        raise too_large()
+                    return msg
+
+                return await handler(Request(request.scope, counting, request._send))
+
+            return bounded
+
+    return Bounded
 
 
 def make_router(store: SessionStore | Callable[[], SessionStore | None], require_viewer: Callable,
@@ -89,7 +128,11 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         return info
 
     @router.get("/{session_id}/samples", summary="Samples as JSON columns, decimated to max_points")
-    def samples(session_id: str, _: Any = viewer, t0: float | None = None, t1: float | None = None,
+    def samples(session_id: str, _: Any = viewer,
+                t0: float | None = Query(None, allow_inf_nan=False, ge=-MAX_TIME_S, le=MAX_TIME_S,
+                                         description="from this time (s, session clock); finite"),
+                t1: float | None = Query(None, allow_inf_nan=False, ge=-MAX_TIME_S, le=MAX_TIME_S,
+                                         description="up to this time (s); finite"),
                 channels: str | None = Query(None, description="comma-separated; default all"),
                 max_points: int = Query(2000, ge=2, le=MAX_POINTS)) -> dict[str, Any]:
         info = get_or_404(session_id)
@@ -104,7 +147,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         if (t0 is not None or t1 is not None) and info["rate_hz"] and info["duration"]:
             lo = info["t_first"] if t0 is None else max(t0, info["t_first"])
             hi = info["t_last"] if t1 is None else min(t1, info["t_last"])
-            n_est = min(n_est, max(0, int((hi - lo) * info["rate_hz"]) + 1))
+            n_est = min(n_est, max(0, int(max(0.0, hi - lo) * info["rate_hz"]) + 1))
         step = max(1, -(-n_est // max_points))
         idx = [names.index(c) for c in want]
         parts, seen = [], 0
@@ -127,7 +170,14 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         return StreamingResponse(chunks, media_type=media,
                                  headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
-    @router.post("/import", status_code=201, summary="Import a rig TOML and a measurement CSV as a session")
+    def bounded_post(path: str, **kw):
+        def deco(fn):
+            router.add_api_route(path, fn, methods=["POST"], route_class_override=bounded_route(max_upload_bytes),
+                                 **kw)
+            return fn
+        return deco
+
+    @bounded_post("/import", status_code=201, summary="Import a rig TOML and a measurement CSV as a session")
     def import_session(measurement: Annotated[UploadFile, File(description="measurement CSV")],
                        rig: Annotated[UploadFile | None, File(description="rig TOML")] = None,
                        rig_name: Annotated[str | None, Form(description="or a built-in rig's name")] = None,

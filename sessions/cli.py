@@ -120,21 +120,14 @@ def run_export(args: argparse.Namespace) -> int:
 def run_import(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from plant.errors import MeasurementError, RigError
     from plant.rig import builtin_rig_names, builtin_rig_path
-    from sessions.importer import import_measurement
+    from sessions.importer import import_measurement, read_bounded
 
     rig_path = Path(args.rig)
     if not rig_path.exists() and args.rig in builtin_rig_names():
         rig_path = builtin_rig_path(args.rig)
-    try:
-        rig_bytes = rig_path.read_bytes()
-    except OSError as exc:
-        raise RigError("(file)", args.rig, f"cannot be read: {exc.strerror or exc}") from None
-    try:
-        csv_bytes = Path(args.data).read_bytes()
-    except OSError as exc:
-        raise MeasurementError(f"cannot be read: {exc.strerror or exc}", source=args.data) from None
+    rig_bytes = read_bounded(rig_path, "rig")     # RigError / MeasurementError: one line, exit 2
+    csv_bytes = read_bounded(args.data, "measurement")
     store = _store(args)
     sid = import_measurement(store, rig_bytes, csv_bytes, user=args.user, rig_source=str(rig_path),
                              csv_source=args.data)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import json
 import math
 from datetime import datetime, timedelta, timezone
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,6 +28,30 @@ from sessions.store import SessionStore, encode_block
 
 #: Rows per stored chunk for imports (about a second at 1 kHz; imports are read, not raced).
 IMPORT_CHUNK_ROWS = 1000
+#: bytes: the largest rig or measurement file an import reads (an hour of the arm at 1 kHz is ~150 MB
+#: of CSV); a larger file, or an unbounded one (/dev/zero, a pipe), stops here with a message
+MAX_IMPORT_BYTES = 256 * 2**20
+
+
+def read_bounded(path: str | Path, what: str, limit: int = MAX_IMPORT_BYTES) -> bytes:
+    """The bytes of ``path``, refusing more than ``limit`` (read in one pass: no ``stat`` trusted).
+
+    Raises RigError (``what == "rig"``) or MeasurementError naming the file and the limit.
+    """
+    def fail(msg: str):
+        if what == "rig":
+            return RigError("(file)", str(path), msg)
+        return MeasurementError(msg, source=str(path))
+
+    try:
+        with open(path, "rb") as f:
+            data = f.read(limit + 1)
+    except OSError as exc:
+        raise fail(f"cannot be read: {exc.strerror or exc}") from None
+    if len(data) > limit:
+        raise fail(f"larger than the import limit of {limit // 2**20} MiB ({limit} bytes); "
+                   "split the measurement into shorter files")
+    return data
 
 
 def decode_text(data: bytes | str, what: str, source: str) -> str:

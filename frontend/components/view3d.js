@@ -68,9 +68,7 @@ export class View3D {
   }
 
   connect() {
-    const proto = location.protocol === 'https:' ? 'wss:' : 'ws:';
-    const token = encodeURIComponent(this.ctx.api.token ?? '');
-    this.ws = new WebSocket(`${proto}//${location.host}/ws/view3d?token=${token}`);
+    this.ws = new WebSocket(this.ctx.api.socketUrl('/ws/view3d'));   // the token rides in the same-site cookie
     this.ws.onopen = () => { if (this._pending) { this.ws.send(JSON.stringify(this._pending)); this._pending = null; } };
     this.ws.onmessage = (ev) => {
       const m = JSON.parse(ev.data);

@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from plant.errors import InputError
 from server.auth import Operator, Viewer
-from server.routes.deps import ExperimentDep, Manager
+from server.routes.deps import ExperimentDep, Manager, Num
 
 router = APIRouter(tags=["analysis"])
 
@@ -70,14 +70,20 @@ class ProgrammeIn(BaseModel):
     driver: str = Field("sim", min_length=1, max_length=100)
     driver_options: dict[str, Any] = Field(default_factory=dict)
     controller: str | None = Field(None, max_length=100, description="override the programme's controller")
-    time_scale: float = Field(1.0, ge=0.1, le=1.0, description="run the programme this much faster in time")
+    time_scale: Num = Field(1.0, ge=0.1, le=1.0, description="run the programme this much faster in time")
 
 
 @router.post("/api/sessions/{session_id}/analysis", status_code=status.HTTP_202_ACCEPTED,
              summary="analyse a session (live or imported): returns a job")
-def start_analysis(session_id: str, request: Request, _: Viewer) -> dict[str, Any]:
+def start_analysis(session_id: str, request: Request, who: Viewer) -> dict[str, Any]:
+    """The operator's result is stored with the session; a viewer's is shown but not stored."""
+    from server.analysis_jobs import QueueFull
+
     with _session_404():
-        return _jobs(request).start(session_id).view()
+        try:
+            return _jobs(request).start(session_id, keep=who.is_operator).view()
+        except QueueFull as exc:
+            raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, str(exc), headers={"Retry-After": "10"}) from None
 
 
 @router.get("/api/analysis/{job_id}", summary="progress of an analysis job, then its result (spec §3)")
@@ -131,7 +137,7 @@ def ghost(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dic
 
 
 @router.get("/api/experiments/{experiment_id}/monitor", summary="the live model monitor of a run")
-def monitor(exp: ExperimentDep, _: Viewer) -> dict[str, Any]:
+def monitor(_: Viewer, exp: ExperimentDep) -> dict[str, Any]:
     mon = getattr(exp, "monitor", None)
     if mon is None:
         return {"state": "off", "message": "no model monitor on this run"}

@@ -10,10 +10,10 @@ from __future__ import annotations
 from typing import Any
 
 from fastapi import APIRouter, status
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from server.auth import Operator, Viewer
-from server.routes.deps import ExperimentDep, Manager
+from server.routes.deps import ExperimentDep, Manager, Num
 
 router = APIRouter(tags=["experiments"])
 
@@ -39,14 +39,14 @@ class SetpointIn(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False, json_schema_extra={
         "examples": [{"theta": 1.0}, {"theta": 0.5, "duration": 2.0}, {"x": 0.8, "y": 0.3, "z": 0.2}]})
 
-    theta: float | None = Field(None, description="hub angle, rad")
-    theta1: float | None = Field(None, description="joint 1, rad")
-    theta2: float | None = Field(None, description="joint 2, rad")
-    d3: float | None = Field(None, description="joint 3 (up), m")
-    x: float | None = Field(None, description="tool x, m")
-    y: float | None = Field(None, description="tool y, m")
-    z: float | None = Field(None, description="tool z, m")
-    duration: float | None = Field(None, ge=0, le=600, description="s; 0 = step, omitted = quickest smooth move")
+    theta: Num | None = Field(None, description="hub angle, rad")
+    theta1: Num | None = Field(None, description="joint 1, rad")
+    theta2: Num | None = Field(None, description="joint 2, rad")
+    d3: Num | None = Field(None, description="joint 3 (up), m")
+    x: Num | None = Field(None, description="tool x, m")
+    y: Num | None = Field(None, description="tool y, m")
+    z: Num | None = Field(None, description="tool z, m")
+    duration: Num | None = Field(None, ge=0, le=600, description="s; 0 = step, omitted = quickest smooth move")
 
 
 class GainsIn(BaseModel):
@@ -56,7 +56,7 @@ class GainsIn(BaseModel):
 
     gains: dict[str, Any] | None = None
     weights: dict[str, Any] | None = None
-    force: bool = False
+    force: StrictBool = False
 
 
 @router.post("/api/experiments", status_code=status.HTTP_201_CREATED, summary="start an experiment")
@@ -71,27 +71,27 @@ def list_experiments(manager: Manager, _: Viewer) -> list[dict[str, Any]]:
 
 
 @router.get("/api/experiments/{experiment_id}", summary="one experiment, with loop timing and events")
-def get_experiment(exp: ExperimentDep, _: Viewer) -> dict[str, Any]:
+def get_experiment(_: Viewer, exp: ExperimentDep) -> dict[str, Any]:
     return {**exp.summary(), "loop": exp.loop_stats() if exp.running else None, "events": exp.events[-50:]}
 
 
 @router.post("/api/experiments/{experiment_id}/stop", summary="stop (zero torque, reason 'stopped')")
-async def stop(exp: ExperimentDep, manager: Manager, _: Operator) -> dict[str, Any]:
+async def stop(_: Operator, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     await manager.stop(exp, "stopped", "stopped by the operator")
     return exp.summary()
 
 
 @router.put("/api/experiments/{experiment_id}/setpoint", summary="new setpoint (step or smooth move)")
-async def setpoint(body: SetpointIn, exp: ExperimentDep, manager: Manager, _: Operator) -> dict[str, Any]:
+async def setpoint(_: Operator, body: SetpointIn, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     return {"setpoint": await manager.set_setpoint(exp, body.model_dump())}
 
 
 @router.get("/api/experiments/{experiment_id}/gains", summary="the running controller's gains")
-def get_gains(exp: ExperimentDep, manager: Manager, _: Viewer) -> dict[str, Any]:
+def get_gains(_: Viewer, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     return {"controller": exp.controller_name, "gains": manager.gains(exp)}
 
 
 @router.put("/api/experiments/{experiment_id}/gains", summary="replace the gains (or redesign from weights)")
-async def put_gains(body: GainsIn, exp: ExperimentDep, manager: Manager, _: Operator) -> dict[str, Any]:
+async def put_gains(_: Operator, body: GainsIn, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     gains = await manager.set_gains(exp, body.gains, body.weights, body.force)
     return {"controller": exp.controller_name, "gains": gains}

@@ -19,10 +19,11 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Body, HTTPException, Query, Request
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictInt, StrictStr
 
 from plant.rig import dumps_rig, loads_rig
 from server.auth import Operator, Viewer
+from server.routes.deps import Num
 
 router = APIRouter(tags=["identify"])
 
@@ -33,15 +34,15 @@ class IdentifyBody(BaseModel):
     method: Literal["auto", "free", "sweep", "ramp"] = "auto"
     hub: Literal["auto", "free", "locked"] = "auto"
     structure: Literal["auto", "motor", "arm"] = "auto"
-    max_modes: int = Field(6, ge=1, le=12)
-    t0: float | None = Field(None, description="analyse from this time (s, session clock)", allow_inf_nan=False)
-    t1: float | None = Field(None, description="…up to this time", allow_inf_nan=False)
+    max_modes: StrictInt = Field(6, ge=1, le=12)
+    t0: Num | None = Field(None, ge=-1e9, le=1e9, description="analyse from this time (s, session clock)")
+    t1: Num | None = Field(None, ge=-1e9, le=1e9, description="…up to this time (s)")
 
 
 class AcceptBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    updates: dict[str, float | int | str] = Field(description="dotted rig keys → new values, e.g. {'tip.mass': 0.13}")
+    updates: dict[str, StrictInt | Num | StrictStr | list[Num]] = Field(max_length=200, description="dotted rig keys → new values, e.g. {'tip.mass': 0.13}")
     session_id: str | None = Field(None, description="base: the rig version this session ran with")
     base_digest: str | None = Field(None, description="base: a stored version (default: the current one)")
     note: str = Field("", max_length=2000)

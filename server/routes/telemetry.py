@@ -4,8 +4,10 @@
 ``{"speed": 2}``, ``{"pause": true}``, ``{"seek": 12.5}``).
 
 Query parameters: ``experiment`` or ``session``, ``decimate`` (every N-th cycle,
-1 = full rate), ``channels`` (comma-separated subset, default all), ``token``
-(or the ``armlab_token`` cookie). A missing or wrong token refuses the
+1 = full rate), ``channels`` (comma-separated subset, default all). The token comes in the
+``armlab_token`` cookie (the dashboard's way), an ``Authorization: Bearer``
+header, or (deprecated, redacted in the log) a ``token`` query parameter:
+:func:`server.auth.websocket_principal`. A missing or wrong token refuses the
 handshake (HTTP 403); an unknown experiment or bad parameter is reported in an
 ``{"type": "error"}`` message and the socket is closed (code 4404 / 4422).
 """
@@ -13,6 +15,7 @@ handshake (HTTP 403); an unknown experiment or bad parameter is reported in an
 from __future__ import annotations
 
 import json
+import math
 
 from fastapi import APIRouter, WebSocket
 
@@ -69,6 +72,8 @@ async def _replay(ws: WebSocket, q) -> None:
     try:
         speed = float(q.get("speed", "1"))
         decimate = int(q.get("decimate", "1"))
+        if not math.isfinite(speed):
+            raise ValueError
     except ValueError:
         await _refuse(ws, 4422, f"speed = {q.get('speed')!r}, decimate = {q.get('decimate')!r}: must be numbers")
         return

@@ -39,9 +39,10 @@ from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, Response, WebSocket
 from fastapi.responses import HTMLResponse, RedirectResponse
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from server.auth import Viewer, websocket_principal
+from server.routes.deps import Num
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["view3d"])
@@ -169,16 +170,16 @@ async def viser_ws(ws: WebSocket) -> None:
 class OptionsIn(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    exaggeration: float = Field(..., ge=1, le=200, description="beam deflection drawn × this")
+    exaggeration: Num = Field(..., ge=1, le=200, description="beam deflection drawn × this")
 
 
 class FollowIn(BaseModel):
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
     session: str = Field(..., min_length=1, max_length=64)
-    position: float = Field(..., description="s, session clock")
-    speed: float = Field(1.0, ge=0.25, le=8)
-    paused: bool = False
+    position: Num = Field(..., ge=-1e9, le=1e9, description="s, session clock")
+    speed: Num = Field(1.0, ge=0.25, le=8)
+    paused: StrictBool = False
 
 
 @router.get("/api/view3d", summary="the 3D scene as viser holds it: nodes, poses, sources")
