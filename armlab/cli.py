@@ -33,6 +33,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Flexible arm and Chula 2 SCARA: models, control, sessions and analysis.",
     )
     parser.add_argument("--version", action="version", version=f"armlab {__version__}")
+    parser.add_argument("--debug", action="store_true",
+                        help="on an error, print the traceback too (also accepted after the command)")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         if importlib.util.find_spec(name) is None:
@@ -41,21 +43,50 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: list[str] | None = None) -> int:
+def one_line(exc: BaseException) -> str:
+    """An exception as one line: the message's first line, with the type when the message alone is unclear."""
     from plant.errors import InputError
 
+    text = " ".join(str(exc).split()) if isinstance(exc, InputError) else str(exc).strip().splitlines()
+    if isinstance(exc, InputError):
+        return text
+    first = text[0] if text else ""
+    return f"{type(exc).__name__}: {first}" if first else type(exc).__name__
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run one command. Every failure is one line on stderr (what failed, the value, what to do)
+    and exit status 2 (bad input) or 1 (anything else); ``--debug`` adds the traceback."""
+    from plant.errors import InputError
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv[: argv.index("--")] if "--" in argv else "--debug" in argv
+    if debug:   # accepted anywhere, so it can be added to the end of a failing command line
+        argv = [a for a in argv if a != "--debug"]
     parser = build_parser()
     args = parser.parse_args(argv)
+    args.debug = debug
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
         return int(args.func(args) or 0)
-    except InputError as exc:
-        print(f"armlab {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         return 130
+    except (InputError, MemoryError, Exception) as exc:   # noqa: B014 - listed for the reader
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        hint = "" if debug else " (run with --debug for the traceback)"
+        if isinstance(exc, InputError):
+            print(f"armlab {args.command}: error: {one_line(exc)}", file=sys.stderr)
+            return 2
+        if isinstance(exc, MemoryError):
+            print(f"armlab {args.command}: error: out of memory{hint}", file=sys.stderr)
+            return 1
+        print(f"armlab {args.command}: error: {one_line(exc)}{hint}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -28,6 +28,7 @@ def run_emulate(args: argparse.Namespace) -> int:
     import time
 
     from drivers.emulator import CanEmulator
+    from plant.errors import InputError
     from plant.rig import load_rig
 
     rig = load_rig(args.rig)
@@ -40,7 +41,11 @@ def run_emulate(args: argparse.Namespace) -> int:
     emu = CanEmulator(rig, cfg, map_file=args.map_file, effects=args.effect, seed=args.seed,
                       noise=not args.no_noise)
     nodes = ", ".join(f"{n.name} (node {n.node_id}, {n.profile})" for n in emu.map.nodes)
-    with emu:
+    try:
+        emu.start()
+    except Exception as exc:   # python-can: CanInterfaceNotImplementedError, CanInitializationError, OSError …
+        raise InputError(bus_problem(args.interface, args.channel, exc)) from None
+    try:
         print(f"emulating {rig.name} on {args.interface}:{args.channel}: {nodes}; Ctrl-C to stop", file=sys.stderr)
         t0 = time.monotonic()
         last = -1
@@ -52,4 +57,22 @@ def run_emulate(args: argparse.Namespace) -> int:
                     last = emu.syncs
         except KeyboardInterrupt:
             pass
+    finally:
+        emu.stop()
     return 0
+
+
+def bus_problem(interface: str, channel: str, exc: BaseException) -> str:
+    """One line: which bus could not be opened, python-can's reason, and what to do."""
+    why = " ".join(str(exc).split()) or type(exc).__name__
+    try:
+        import can
+
+        known = ", ".join(sorted(can.VALID_INTERFACES))
+    except ImportError:
+        return f"--interface {interface!r}: python-can is not installed (pip install python-can)"
+    if interface not in can.VALID_INTERFACES:
+        return f"--interface {interface!r}: not a python-can interface ({why}); known: {known}"
+    hint = ("create a virtual bus: sudo modprobe vcan && sudo ip link add dev vcan0 type vcan && "
+            "sudo ip link set up vcan0" if interface == "socketcan" else "check the adapter and its driver")
+    return f"--interface {interface!r} --channel {channel!r}: cannot open the CAN bus ({type(exc).__name__}: {why}); {hint}"

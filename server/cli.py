@@ -31,14 +31,18 @@ def run_serve(args: argparse.Namespace) -> int:
         settings, generated = with_tokens(Settings(**overrides))
     except ValidationError as exc:
         for e in exc.errors(include_url=False):
-            name = "ARMLAB_" + "__".join(str(p) for p in e["loc"]).upper()
+            key = "__".join(str(p) for p in e["loc"])
+            name = f"--{key}" if key in overrides else "ARMLAB_" + key.upper()
             print(f"armlab serve: error: {name} = {e.get('input')!r}: {e['msg']}", file=sys.stderr)
         return 2
+    check_database_url(settings.database_url)   # InputError: one line from armlab.cli
+    check_rig_files(settings)
     try:
         sock = listening_socket(settings)
-    except OSError as exc:
-        print(f"armlab serve: error: cannot listen on {settings.host}:{settings.port}: {exc.strerror}",
-              file=sys.stderr)
+    except (OSError, OverflowError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        print(f"armlab serve: error: cannot listen on {settings.host}:{settings.port}: {why}; choose another "
+              "--port / ARMLAB_PORT (0: any free port) or --host / ARMLAB_HOST", file=sys.stderr)
         return 2
     logging.basicConfig(level=args.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     app = create_app(settings)
@@ -63,8 +67,90 @@ def run_serve(args: argparse.Namespace) -> int:
     from server.auth import install_redaction
 
     install_redaction()   # after uvicorn's logging set-up: no ?token= of an older client reaches the log
-    uvicorn.Server(config).run(sockets=[sock])
+    server = uvicorn.Server(config)
+    startup = StartupFailure(server, debug=getattr(args, "debug", False))
+    logging.getLogger("uvicorn.error").addFilter(startup)
+    try:
+        server.run(sockets=[sock])
+    except SystemExit:
+        if server.started:
+            raise
+    if not server.started:   # the lifespan failed (uvicorn logged it and exits with 3)
+        hint = "" if startup.debug else " (run with --debug for the traceback)"
+        print(f"armlab serve: error: the server did not start: {startup.reason or 'see the log above'}; check "
+              f"ARMLAB_DATABASE_URL, ARMLAB_DATA_DIR and ARMLAB_RIG_FILES{hint}", file=sys.stderr)
+        return 1
     return 0
+
+
+class StartupFailure:
+    """Filter on ``uvicorn.error`` until the server has started: a failed start-up's traceback
+    becomes ``reason`` (its last line) for one error line, and is printed only with ``--debug``."""
+
+    def __init__(self, server, debug: bool):
+        self.server, self.debug, self.reason = server, debug, None
+
+    def filter(self, record) -> bool:
+        if self.server.started:
+            return True
+        import traceback
+
+        text = record.getMessage()
+        if record.exc_info:
+            text += "\n" + "".join(traceback.format_exception(*record.exc_info))
+        if "Traceback (most recent call last)" in text:
+            lines = [ln.strip() for ln in text.splitlines() if ln.strip() and not ln.startswith((" ", "\t"))]
+            lines = [ln for ln in lines if not ln.startswith(("(Background on this error", "The above exception",
+                                                             "During handling", "Traceback"))]
+            self.reason = lines[-1] if lines else None
+            return self.debug
+        if text.startswith(("Application startup failed", "Exception in 'lifespan'")):
+            return self.debug
+        return True
+
+
+def check_database_url(url: str | None, name: str = "ARMLAB_DATABASE_URL") -> None:
+    """Refuse a database URL SQLAlchemy cannot parse or has no driver for, before anything starts.
+
+    Only the URL and its driver are checked, not the connection: a database that is down at
+    start-up is the store's to wait for (docs/sessions.md), not a start-up error.
+    """
+    if not url:
+        return
+    import sqlalchemy as sa
+
+    from plant.errors import InputError
+
+    try:
+        u = sa.engine.make_url(url)
+        u.get_dialect()   # imports the dialect and its DBAPI driver
+    except (sa.exc.ArgumentError, sa.exc.NoSuchModuleError, ImportError) as exc:
+        raise InputError(f"{name} = {redact_url(url)!r}: not a usable SQLAlchemy URL ({exc}); give e.g. "
+                         "postgresql+psycopg://user@host:5432/armlab, or leave it unset for SQLite in the "
+                         "data folder") from None
+
+
+def redact_url(url: str) -> str:
+    """``url`` with any password hidden (for messages)."""
+    import sqlalchemy as sa
+
+    try:
+        return sa.engine.make_url(url).render_as_string(hide_password=True)
+    except Exception:   # not parseable: nothing to hide that we could find; show it as given
+        return url
+
+
+def check_rig_files(settings) -> None:
+    """Load ``ARMLAB_RIG_FILES`` once before serving, so a bad file is one line, not a failed start-up."""
+    from plant.errors import RigError
+
+    from server.app import load_rigs
+
+    try:
+        load_rigs(settings)
+    except RigError as exc:
+        raise RigError(exc.key, exc.value, f"{exc.rule} (in ARMLAB_RIG_FILES; fix the file or remove it "
+                                           "from the list)", exc.source) from None
 
 
 def listening_socket(settings):

@@ -50,9 +50,36 @@ def register(sub: argparse._SubParsersAction) -> None:
 def _store(args: argparse.Namespace):
     from sessions.store import SessionStore
 
+    import sqlalchemy as sa
+
+    from plant.errors import InputError
+
     url = args.database_url or os.environ.get("ARMLAB_DATABASE_URL") or None
+    name = "--database-url" if args.database_url else "ARMLAB_DATABASE_URL"
     data_dir = args.data_dir or os.environ.get("ARMLAB_DATA_DIR") or "var"
-    return SessionStore.from_url(url, data_dir)
+    try:
+        return SessionStore.from_url(url, data_dir)
+    except (sa.exc.ArgumentError, sa.exc.NoSuchModuleError, ImportError) as exc:
+        raise InputError(f"{name} = {_shown(url)!r}: not a usable SQLAlchemy URL ({exc}); give e.g. "
+                         "postgresql+psycopg://user@host:5432/armlab, or leave it unset for SQLite in the "
+                         "data folder") from None
+    except sa.exc.SQLAlchemyError as exc:
+        first = (str(getattr(exc, "orig", None) or exc).strip().splitlines() or [""])[0]
+        where = f"{name} = {_shown(url)!r}" if url else f"the SQLite store in {data_dir}"
+        raise InputError(f"{where}: cannot open the session store ({first}); check that the database "
+                         "is running and reachable, and the URL's user, host, port and database") from None
+    except OSError as exc:
+        raise InputError(f"--data-dir / ARMLAB_DATA_DIR = {data_dir!r}: {exc.strerror or exc}") from None
+
+
+def _shown(url: str | None) -> str | None:
+    """The URL with its password hidden."""
+    import sqlalchemy as sa
+
+    try:
+        return sa.engine.make_url(url).render_as_string(hide_password=True) if url else url
+    except Exception:   # unparseable: shown as given
+        return url
 
 
 def _resolve(store, prefix: str) -> str:
