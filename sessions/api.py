@@ -33,6 +33,24 @@ MAX_POINTS = 20000
 MAX_TIME_S = 1e9
 
 
+_ERRORS = {
+    401: "missing or invalid token (asked before anything is looked up)",
+    403: "the viewer token on a route that needs the operator's",
+    404: "no such session",
+    409: "the session is still recording",
+    413: "the upload is larger than the limit",
+    422: "invalid input: each error names the field (or file, line and column), the value and the rule",
+    503: "the session store is not open or not reachable",
+}
+
+
+def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """``responses=`` for a route: its error codes, documented in the OpenAPI (``detail``: text or a list)."""
+    schema = {"type": "object", "properties": {"detail": {"anyOf": [{"type": "string"},
+                                                                     {"type": "array", "items": {"type": "object"}}]}}}
+    return {c: {"description": _ERRORS[c], "content": {"application/json": {"schema": schema}}} for c in codes}
+
+
 def input_error_detail(exc: InputError, field: str) -> list[dict[str, Any]]:
     """A 422 ``detail`` (FastAPI's list-of-errors shape) for a rig or measurement error."""
     d: dict[str, Any] = {"loc": ["body", field], "msg": str(exc), "type": "input_error"}
@@ -111,7 +129,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         except SessionNotFound:
             raise HTTPException(404, f"no session {session_id!r}") from None
 
-    @router.get("", summary="List sessions, newest first")
+    @router.get("", responses=_responses(401, 422, 503), summary="List sessions, newest first")
     def list_sessions(_: Any = viewer, rig: str | None = None,
                       kind: Literal["live", "imported", "replay"] | None = None,
                       since: datetime | None = Query(None, description="started at or after (ISO 8601)"),
@@ -121,13 +139,13 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
                                            offset=offset)
         return {"items": items, "total": total, "limit": limit, "offset": offset}
 
-    @router.get("/{session_id}", summary="One session's metadata, gaps, events and analyses")
+    @router.get("/{session_id}", responses=_responses(401, 404, 503), summary="One session's metadata, gaps, events and analyses")
     def get_session(session_id: str, _: Any = viewer) -> dict[str, Any]:
         info = get_or_404(session_id)
         info["events"] = the_store().events(session_id)
         return info
 
-    @router.get("/{session_id}/samples", summary="Samples as JSON columns, decimated to max_points")
+    @router.get("/{session_id}/samples", responses=_responses(401, 404, 422, 503), summary="Samples as JSON columns, decimated to max_points")
     def samples(session_id: str, _: Any = viewer,
                 t0: float | None = Query(None, allow_inf_nan=False, ge=-MAX_TIME_S, le=MAX_TIME_S,
                                          description="from this time (s, session clock); finite"),
@@ -159,7 +177,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         return {"id": info["id"], "step": step, "n": seen,
                 "columns": {c: data[:, j].tolist() for j, c in enumerate(want)}}
 
-    @router.get("/{session_id}/download", summary="Download as CSV (spec format), Parquet, MAT or the rig TOML")
+    @router.get("/{session_id}/download", responses=_responses(401, 404, 422, 503), summary="Download as CSV (spec format), Parquet, MAT or the rig TOML")
     def download(session_id: str, _: Any = viewer,
                  format: Literal["csv", "parquet", "mat", "toml"] = "csv") -> Response:
         get_or_404(session_id)
@@ -177,7 +195,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
             return fn
         return deco
 
-    @bounded_post("/import", status_code=201, summary="Import a rig TOML and a measurement CSV as a session")
+    @bounded_post("/import", status_code=201, responses=_responses(401, 403, 413, 422, 503), summary="Import a rig TOML and a measurement CSV as a session")
     def import_session(measurement: Annotated[UploadFile, File(description="measurement CSV")],
                        rig: Annotated[UploadFile | None, File(description="rig TOML")] = None,
                        rig_name: Annotated[str | None, Form(description="or a built-in rig's name")] = None,
@@ -215,7 +233,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
                                 status_code=422)
         return JSONResponse({"id": sid, "session": the_store().get_session(sid)}, status_code=201)
 
-    @router.delete("/{session_id}", status_code=204, summary="Delete a session (operator)")
+    @router.delete("/{session_id}", status_code=204, responses=_responses(401, 403, 404, 409, 503), summary="Delete a session (operator)")
     def delete_session(session_id: str, _: Any = operator) -> Response:
         info = get_or_404(session_id)
         if info["end_reason"] is None:

@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from plant.errors import InputError
 from server.auth import Operator, Viewer
-from server.routes.deps import ExperimentDep, Manager, Num
+from server.routes.deps import ExperimentDep, Manager, Num, responses
 
 router = APIRouter(tags=["analysis"])
 
@@ -74,7 +74,7 @@ class ProgrammeIn(BaseModel):
 
 
 @router.post("/api/sessions/{session_id}/analysis", status_code=status.HTTP_202_ACCEPTED,
-             summary="analyse a session (live or imported): returns a job")
+             responses=responses(401, 404, 422, 429, 503), summary="analyse a session (live or imported): returns a job")
 def start_analysis(session_id: str, request: Request, who: Viewer) -> dict[str, Any]:
     """The operator's result is stored with the session; a viewer's is shown but not stored."""
     from server.analysis_jobs import QueueFull
@@ -86,12 +86,12 @@ def start_analysis(session_id: str, request: Request, who: Viewer) -> dict[str, 
             raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, str(exc), headers={"Retry-After": "10"}) from None
 
 
-@router.get("/api/analysis/{job_id}", summary="progress of an analysis job, then its result (spec §3)")
+@router.get("/api/analysis/{job_id}", responses=responses(401, 404, 422), summary="progress of an analysis job, then its result (spec §3)")
 def get_job(job_id: str, request: Request, _: Viewer) -> dict[str, Any]:
     return _jobs(request).get(job_id).view()
 
 
-@router.get("/api/analysis/{job_id}/series", summary="curves to plot: measured, nominal and final model, residuals")
+@router.get("/api/analysis/{job_id}/series", responses=responses(401, 404, 422, 503), summary="curves to plot: measured, nominal and final model, residuals")
 def job_series(job_id: str, request: Request, _: Viewer, points: int = 3000) -> dict[str, Any]:
     jobs = _jobs(request)
     job = jobs.get(job_id)
@@ -105,7 +105,7 @@ def job_series(job_id: str, request: Request, _: Viewer, points: int = 3000) -> 
     return out
 
 
-@router.post("/api/sessions/{session_id}/simulate", summary="the model with these effects: curves and error")
+@router.post("/api/sessions/{session_id}/simulate", responses=responses(401, 404, 422, 503), summary="the model with these effects: curves and error")
 def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dict[str, Any]:
     from analysis.api import simulate_choice
     from plant.effects import Effect, apply_effects
@@ -117,7 +117,7 @@ def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> 
     return simulate_choice(res, effects)
 
 
-@router.post("/api/sessions/{session_id}/ghost", summary="draw the model with these effects as the 3D view's ghost")
+@router.post("/api/sessions/{session_id}/ghost", responses=responses(401, 404, 422, 503), summary="draw the model with these effects as the 3D view's ghost")
 def ghost(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dict[str, Any]:
     """While the session is replayed, the 3D view draws this model translucent beside the measured arm."""
     from analysis.api import ghost_states
@@ -136,7 +136,7 @@ def ghost(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dic
     return {"session": session_id, "label": label, "samples": int(len(t))}
 
 
-@router.get("/api/experiments/{experiment_id}/monitor", summary="the live model monitor of a run")
+@router.get("/api/experiments/{experiment_id}/monitor", responses=responses(401, 404), summary="the live model monitor of a run")
 def monitor(_: Viewer, exp: ExperimentDep) -> dict[str, Any]:
     mon = getattr(exp, "monitor", None)
     if mon is None:
@@ -144,7 +144,7 @@ def monitor(_: Viewer, exp: ExperimentDep) -> dict[str, Any]:
     return mon.view()
 
 
-@router.get("/api/guided", summary="guided experiments for a rig: which run exposes which effect")
+@router.get("/api/guided", responses=responses(401, 404, 422), summary="guided experiments for a rig: which run exposes which effect")
 def guided(rig: str, manager: Manager, _: Viewer) -> list[dict[str, Any]]:
     from analysis.guided import programmes
 
@@ -153,7 +153,7 @@ def guided(rig: str, manager: Manager, _: Viewer) -> list[dict[str, Any]]:
 
 
 @router.post("/api/programmes", status_code=status.HTTP_201_CREATED,
-             summary="run a guided experiment, then analyse it")
+             responses=responses(401, 403, 404, 409, 422, 503), summary="run a guided experiment, then analyse it")
 async def start_programme(body: ProgrammeIn, request: Request, manager: Manager, who: Operator) -> dict[str, Any]:
     import asyncio
 
@@ -173,7 +173,7 @@ async def start_programme(body: ProgrammeIn, request: Request, manager: Manager,
     return run.view()
 
 
-@router.get("/api/programmes/{experiment_id}", summary="a guided experiment's progress and its analysis job")
+@router.get("/api/programmes/{experiment_id}", responses=responses(401, 404), summary="a guided experiment's progress and its analysis job")
 def get_programme(experiment_id: str, request: Request, _: Viewer) -> dict[str, Any]:
     from server.experiments import NotFound
 
@@ -191,7 +191,7 @@ def get_programme(experiment_id: str, request: Request, _: Viewer) -> dict[str, 
     return out
 
 
-@router.get("/api/modeshapes", summary="the thesis's measured mode shapes against the model's")
+@router.get("/api/modeshapes", responses=responses(401, 404, 422), summary="the thesis's measured mode shapes against the model's")
 def modeshapes(manager: Manager, _: Viewer, table: str | None = None, rig: str | None = None) -> Any:
     from analysis.modeshapes import all_tables, compare, curve
 

@@ -8,11 +8,12 @@ from fastapi import APIRouter
 
 from drivers.registry import driver_class, driver_names
 from server.auth import Viewer
+from server.routes.deps import responses
 
 router = APIRouter(tags=["drivers"])
 
 
-@router.get("/api/drivers", summary="installed drivers and the JSON schema of their options")
+@router.get("/api/drivers", responses=responses(401), summary="installed drivers and the JSON schema of their options")
 def drivers(_: Viewer) -> list[dict[str, Any]]:
     out = []
     for name in driver_names():

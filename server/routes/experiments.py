@@ -13,7 +13,7 @@ from fastapi import APIRouter, status
 from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from server.auth import Operator, Viewer
-from server.routes.deps import ExperimentDep, Manager, Num
+from server.routes.deps import ExperimentDep, Manager, Num, responses
 
 router = APIRouter(tags=["experiments"])
 
@@ -59,39 +59,39 @@ class GainsIn(BaseModel):
     force: StrictBool = False
 
 
-@router.post("/api/experiments", status_code=status.HTTP_201_CREATED, summary="start an experiment")
+@router.post("/api/experiments", status_code=status.HTTP_201_CREATED, responses=responses(401, 403, 404, 409, 422, 503), summary="start an experiment")
 async def create(body: ExperimentCreate, manager: Manager, who: Operator) -> dict[str, Any]:
     exp = await manager.start(body.model_dump(), who.role)
     return exp.summary()
 
 
-@router.get("/api/experiments", summary="experiments of this server run, newest first")
+@router.get("/api/experiments", responses=responses(401), summary="experiments of this server run, newest first")
 def list_experiments(manager: Manager, _: Viewer) -> list[dict[str, Any]]:
     return [e.summary() for e in reversed(manager.experiments.values())]
 
 
-@router.get("/api/experiments/{experiment_id}", summary="one experiment, with loop timing and events")
+@router.get("/api/experiments/{experiment_id}", responses=responses(401, 404), summary="one experiment, with loop timing and events")
 def get_experiment(_: Viewer, exp: ExperimentDep) -> dict[str, Any]:
     return {**exp.summary(), "loop": exp.loop_stats() if exp.running else None, "events": exp.events[-50:]}
 
 
-@router.post("/api/experiments/{experiment_id}/stop", summary="stop (zero torque, reason 'stopped')")
+@router.post("/api/experiments/{experiment_id}/stop", responses=responses(401, 403, 404, 409, 503), summary="stop (zero torque, reason 'stopped')")
 async def stop(_: Operator, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     await manager.stop(exp, "stopped", "stopped by the operator")
     return exp.summary()
 
 
-@router.put("/api/experiments/{experiment_id}/setpoint", summary="new setpoint (step or smooth move)")
+@router.put("/api/experiments/{experiment_id}/setpoint", responses=responses(401, 403, 404, 409, 422, 503), summary="new setpoint (step or smooth move)")
 async def setpoint(_: Operator, body: SetpointIn, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     return {"setpoint": await manager.set_setpoint(exp, body.model_dump())}
 
 
-@router.get("/api/experiments/{experiment_id}/gains", summary="the running controller's gains")
+@router.get("/api/experiments/{experiment_id}/gains", responses=responses(401, 404, 409, 503), summary="the running controller's gains")
 def get_gains(_: Viewer, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     return {"controller": exp.controller_name, "gains": manager.gains(exp)}
 
 
-@router.put("/api/experiments/{experiment_id}/gains", summary="replace the gains (or redesign from weights)")
+@router.put("/api/experiments/{experiment_id}/gains", responses=responses(401, 403, 404, 409, 422, 503), summary="replace the gains (or redesign from weights)")
 async def put_gains(_: Operator, body: GainsIn, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     gains = await manager.set_gains(exp, body.gains, body.weights, body.force)
     return {"controller": exp.controller_name, "gains": gains}

@@ -23,7 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field, StrictInt, StrictStr
 
 from plant.rig import dumps_rig, loads_rig
 from server.auth import Operator, Viewer
-from server.routes.deps import Num
+from server.routes.deps import Num, responses
 
 router = APIRouter(tags=["identify"])
 
@@ -89,7 +89,7 @@ def session_record(store: Any, info: dict[str, Any], t0: float | None = None, t1
     return record_from_arrays(t, keep, {"session": info["id"]})
 
 
-@router.post("/api/identify/sessions/{session_id}", summary="Identify the rig from a recorded session")
+@router.post("/api/identify/sessions/{session_id}", responses=responses(401, 404, 422, 503), summary="Identify the rig from a recorded session")
 def identify_session(session_id: str, request: Request, _: Viewer,
                      body: Annotated[IdentifyBody, Body()] = IdentifyBody()) -> dict[str, Any]:
     from analysis.identify import identify
@@ -105,7 +105,7 @@ def identify_session(session_id: str, request: Request, _: Viewer,
     return out
 
 
-@router.get("/api/identify/thesis-shapes", summary="Thesis mode-shape tables (25 trials) against a rig's model")
+@router.get("/api/identify/thesis-shapes", responses=responses(401, 404, 422), summary="Thesis mode-shape tables (25 trials) against a rig's model")
 def thesis_shapes(request: Request, _: Viewer,
                   rig: Annotated[str | None, Query(description="a rig the server knows")] = None) -> list[dict[str, Any]]:
     from analysis.identify.common import jsonable
@@ -122,13 +122,13 @@ def thesis_shapes(request: Request, _: Viewer,
     return jsonable(thesis_tables(r))
 
 
-@router.get("/api/rig-versions/{name}", summary="Stored versions of a rig, newest first")
+@router.get("/api/rig-versions/{name}", responses=responses(401, 422), summary="Stored versions of a rig, newest first")
 def list_versions(name: str, request: Request, _: Viewer) -> dict[str, Any]:
     return {"name": name, "versions": _versions(request).list(name),
             "current": _versions(request).current_digest(name)}
 
 
-@router.get("/api/rig-versions/{name}/{digest}", summary="One rig version: TOML and metadata")
+@router.get("/api/rig-versions/{name}/{digest}", responses=responses(401, 404, 422), summary="One rig version: TOML and metadata")
 def get_version(name: str, digest: str, request: Request, _: Viewer) -> dict[str, Any]:
     from analysis.identify.versions import VersionNotFound
 
@@ -139,7 +139,7 @@ def get_version(name: str, digest: str, request: Request, _: Viewer) -> dict[str
     return {**meta, "toml": dumps_rig(rig)}
 
 
-@router.post("/api/rig-versions/{name}", status_code=201, summary="Accept corrections into a new rig version")
+@router.post("/api/rig-versions/{name}", status_code=201, responses=responses(401, 403, 404, 422), summary="Accept corrections into a new rig version")
 def accept(name: str, body: AcceptBody, request: Request, who: Operator) -> dict[str, Any]:
     from analysis.identify.versions import VersionNotFound
 

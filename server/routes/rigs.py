@@ -10,13 +10,13 @@ from drivers import telemetry
 from drivers.base import command_limits
 from plant.rig import dumps_rig
 from server.auth import Viewer
-from server.routes.deps import Manager
+from server.routes.deps import Manager, responses
 from server.setpoints import setpoint_limits
 
 router = APIRouter(tags=["rigs"])
 
 
-@router.get("/api/rigs", summary="rigs, their channels, limits and controllers")
+@router.get("/api/rigs", responses=responses(401), summary="rigs, their channels, limits and controllers")
 def rigs(manager: Manager, _: Viewer) -> list[dict[str, Any]]:
     out = []
     for name, (rig, source) in sorted(manager.rigs.items()):

@@ -8,7 +8,7 @@ from fastapi import APIRouter
 
 from armlab import __version__
 from server.auth import Viewer
-from server.routes.deps import Manager
+from server.routes.deps import Manager, responses
 
 router = APIRouter(tags=["status"])
 
@@ -18,7 +18,7 @@ def health() -> dict[str, Any]:
     return {"status": "ok", "version": __version__}
 
 
-@router.get("/api/status", summary="E-stop, running experiments and their loop timing")
+@router.get("/api/status", responses=responses(401), summary="E-stop, running experiments and their loop timing")
 def status(manager: Manager, _: Viewer) -> dict[str, Any]:
     """Per running experiment, ``loop`` holds ``rate_hz`` (measured over the last
     ≤ 5 s), ``period_error_p99_us`` (|actual − nominal period|), ``overruns``

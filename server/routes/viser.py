@@ -42,7 +42,7 @@ from fastapi.responses import HTMLResponse, RedirectResponse
 from pydantic import BaseModel, ConfigDict, Field, StrictBool
 
 from server.auth import Viewer, websocket_principal
-from server.routes.deps import Num
+from server.routes.deps import Num, responses
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["view3d"])
@@ -100,7 +100,7 @@ def viser_redirect(request: Request) -> RedirectResponse:
     return RedirectResponse("/viser/" + (f"?{q}" if q else ""), status_code=307)
 
 
-@router.get("/viser/", summary="the 3D view's page (viser's bundled client)", response_class=HTMLResponse)
+@router.get("/viser/", responses=responses(503), summary="the 3D view's page (viser's bundled client)", response_class=HTMLResponse)
 def viser_page(request: Request) -> Response:
     _view(request)
     return Response(_viser_page(), media_type="text/html; charset=utf-8",
@@ -182,7 +182,7 @@ class FollowIn(BaseModel):
     paused: StrictBool = False
 
 
-@router.get("/api/view3d", summary="the 3D scene as viser holds it: nodes, poses, sources")
+@router.get("/api/view3d", responses=responses(401, 503), summary="the 3D scene as viser holds it: nodes, poses, sources")
 def view3d_state(request: Request, _: Viewer) -> dict[str, Any]:
     return _view(request).snapshot()
 
@@ -260,7 +260,7 @@ async def view3d_ws(ws: WebSocket) -> None:
         view.unfollow(owner)
 
 
-@router.get("/api/view3d/geometry", summary="an arm's gauges and tip-deflection gain (for the comparison)")
+@router.get("/api/view3d/geometry", responses=responses(401, 404, 422, 503), summary="an arm's gauges and tip-deflection gain (for the comparison)")
 async def view3d_geometry(request: Request, _: Viewer, session: str | None = None,
                           rig: str | None = None) -> dict[str, Any]:
     if (session is None) == (rig is None):

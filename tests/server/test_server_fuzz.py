@@ -61,5 +61,11 @@ def test_no_server_errors(case, live):
     r = live.request(kw["method"], kw["url"], params=kw.get("params"), headers={**kw.get("headers", {}), **headers},
                      **body)
     assert r.status_code < 500, f"{case.method} {case.formatted_path}: {r.status_code} {r.text[:300]}"
+    if case.method.upper() != case.operation.method.upper():   # schemathesis probes other methods: routing's 405
+        assert r.status_code in (404, 405), f"{case.method} {case.path}: {r.status_code}"
+        return
+    documented = set(case.operation.definition.raw.get("responses", {}))
+    assert str(r.status_code) in documented or "default" in documented, \
+        f"{case.method} {case.path}: {r.status_code} is not in its OpenAPI responses {sorted(documented)}: {r.text[:200]}"
     if r.status_code == 422:
         assert r.json()["detail"], "a 422 says what is wrong"
