@@ -34,6 +34,7 @@ MAX_TIME_S = 1e9
 
 
 _ERRORS = {
+    400: "the body is not multipart form data",
     401: "missing or invalid token (asked before anything is looked up)",
     403: "the viewer token on a route that needs the operator's",
     404: "no such session",
@@ -195,7 +196,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
             return fn
         return deco
 
-    @bounded_post("/import", status_code=201, responses=_responses(401, 403, 413, 422, 503), summary="Import a rig TOML and a measurement CSV as a session")
+    @bounded_post("/import", status_code=201, responses=_responses(400, 401, 403, 413, 422, 503), summary="Import a rig TOML and a measurement CSV as a session")
     def import_session(measurement: Annotated[UploadFile, File(description="measurement CSV")],
                        rig: Annotated[UploadFile | None, File(description="rig TOML")] = None,
                        rig_name: Annotated[str | None, Form(description="or a built-in rig's name")] = None,

@@ -105,7 +105,7 @@ def job_series(job_id: str, request: Request, _: Viewer, points: int = 3000) -> 
     return out
 
 
-@router.post("/api/sessions/{session_id}/simulate", responses=responses(401, 404, 422, 503), summary="the model with these effects: curves and error")
+@router.post("/api/sessions/{session_id}/simulate", responses=responses(400, 401, 404, 422, 503), summary="the model with these effects: curves and error")
 def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dict[str, Any]:
     from analysis.api import simulate_choice
     from plant.effects import Effect, apply_effects
@@ -117,7 +117,7 @@ def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> 
     return simulate_choice(res, effects)
 
 
-@router.post("/api/sessions/{session_id}/ghost", responses=responses(401, 404, 422, 503), summary="draw the model with these effects as the 3D view's ghost")
+@router.post("/api/sessions/{session_id}/ghost", responses=responses(400, 401, 404, 422, 503), summary="draw the model with these effects as the 3D view's ghost")
 def ghost(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dict[str, Any]:
     """While the session is replayed, the 3D view draws this model translucent beside the measured arm."""
     from analysis.api import ghost_states
@@ -153,7 +153,7 @@ def guided(rig: str, manager: Manager, _: Viewer) -> list[dict[str, Any]]:
 
 
 @router.post("/api/programmes", status_code=status.HTTP_201_CREATED,
-             responses=responses(401, 403, 404, 409, 422, 503), summary="run a guided experiment, then analyse it")
+             responses=responses(400, 401, 403, 404, 409, 422, 503), summary="run a guided experiment, then analyse it")
 async def start_programme(body: ProgrammeIn, request: Request, manager: Manager, who: Operator) -> dict[str, Any]:
     import asyncio
 

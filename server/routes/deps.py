@@ -39,6 +39,7 @@ class ErrorOut(BaseModel):
 
 
 ERRORS = {
+    400: "the body is not JSON (or not multipart form data) at all",
     401: "missing or invalid token (asked before anything is looked up)",
     403: "the viewer token on a route that needs the operator's",
     404: "no such experiment, session, job, rig or version",

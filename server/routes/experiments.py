@@ -59,7 +59,7 @@ class GainsIn(BaseModel):
     force: StrictBool = False
 
 
-@router.post("/api/experiments", status_code=status.HTTP_201_CREATED, responses=responses(401, 403, 404, 409, 422, 503), summary="start an experiment")
+@router.post("/api/experiments", status_code=status.HTTP_201_CREATED, responses=responses(400, 401, 403, 404, 409, 422, 503), summary="start an experiment")
 async def create(body: ExperimentCreate, manager: Manager, who: Operator) -> dict[str, Any]:
     exp = await manager.start(body.model_dump(), who.role)
     return exp.summary()
@@ -81,7 +81,7 @@ async def stop(_: Operator, exp: ExperimentDep, manager: Manager) -> dict[str, A
     return exp.summary()
 
 
-@router.put("/api/experiments/{experiment_id}/setpoint", responses=responses(401, 403, 404, 409, 422, 503), summary="new setpoint (step or smooth move)")
+@router.put("/api/experiments/{experiment_id}/setpoint", responses=responses(400, 401, 403, 404, 409, 422, 503), summary="new setpoint (step or smooth move)")
 async def setpoint(_: Operator, body: SetpointIn, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     return {"setpoint": await manager.set_setpoint(exp, body.model_dump())}
 
@@ -91,7 +91,7 @@ def get_gains(_: Viewer, exp: ExperimentDep, manager: Manager) -> dict[str, Any]
     return {"controller": exp.controller_name, "gains": manager.gains(exp)}
 
 
-@router.put("/api/experiments/{experiment_id}/gains", responses=responses(401, 403, 404, 409, 422, 503), summary="replace the gains (or redesign from weights)")
+@router.put("/api/experiments/{experiment_id}/gains", responses=responses(400, 401, 403, 404, 409, 422, 503), summary="replace the gains (or redesign from weights)")
 async def put_gains(_: Operator, body: GainsIn, exp: ExperimentDep, manager: Manager) -> dict[str, Any]:
     gains = await manager.set_gains(exp, body.gains, body.weights, body.force)
     return {"controller": exp.controller_name, "gains": gains}

@@ -89,7 +89,7 @@ def session_record(store: Any, info: dict[str, Any], t0: float | None = None, t1
     return record_from_arrays(t, keep, {"session": info["id"]})
 
 
-@router.post("/api/identify/sessions/{session_id}", responses=responses(401, 404, 422, 503), summary="Identify the rig from a recorded session")
+@router.post("/api/identify/sessions/{session_id}", responses=responses(400, 401, 404, 422, 503), summary="Identify the rig from a recorded session")
 def identify_session(session_id: str, request: Request, _: Viewer,
                      body: Annotated[IdentifyBody, Body()] = IdentifyBody()) -> dict[str, Any]:
     from analysis.identify import identify
@@ -139,7 +139,7 @@ def get_version(name: str, digest: str, request: Request, _: Viewer) -> dict[str
     return {**meta, "toml": dumps_rig(rig)}
 
 
-@router.post("/api/rig-versions/{name}", status_code=201, responses=responses(401, 403, 404, 422), summary="Accept corrections into a new rig version")
+@router.post("/api/rig-versions/{name}", status_code=201, responses=responses(400, 401, 403, 404, 422), summary="Accept corrections into a new rig version")
 def accept(name: str, body: AcceptBody, request: Request, who: Operator) -> dict[str, Any]:
     from analysis.identify.versions import VersionNotFound
 
