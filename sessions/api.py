@@ -16,7 +16,8 @@ from typing import Annotated, Any, Callable, Literal
 
 import numpy as np
 import sqlalchemy as sa
-from fastapi import APIRouter, Depends, File, Form, HTTPException, Query, UploadFile
+from fastapi import APIRouter, Depends, File, Form, HTTPException, Query, Request, UploadFile
+from fastapi.routing import APIRoute
 from fastapi.responses import JSONResponse, Response, StreamingResponse
 
 from plant.errors import InputError, MeasurementError, RigError
@@ -28,6 +29,27 @@ log = logging.getLogger(__name__)
 
 MAX_UPLOAD_BYTES = 256 * 2**20
 MAX_POINTS = 20000
+#: s: the bound on a time in a query (about 31 years: any session clock; NaN, ±inf and 1e308 are 422s)
+MAX_TIME_S = 1e9
+
+
+_ERRORS = {
+    400: "the body is not multipart form data",
+    401: "missing or invalid token (asked before anything is looked up)",
+    403: "the viewer token on a route that needs the operator's",
+    404: "no such session",
+    409: "the session is still recording",
+    413: "the upload is larger than the limit",
+    422: "invalid input: each error names the field (or file, line and column), the value and the rule",
+    503: "the session store is not open or not reachable",
+}
+
+
+def _responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """``responses=`` for a route: its error codes, documented in the OpenAPI (``detail``: text or a list)."""
+    schema = {"type": "object", "properties": {"detail": {"anyOf": [{"type": "string"},
+                                                                     {"type": "array", "items": {"type": "object"}}]}}}
+    return {c: {"description": _ERRORS[c], "content": {"application/json": {"schema": schema}}} for c in codes}
 
 
 def input_error_detail(exc: InputError, field: str) -> list[dict[str, Any]]:
@@ -38,6 +60,42 @@ def input_error_detail(exc: InputError, field: str) -> list[dict[str, Any]]:
     elif isinstance(exc, RigError):
         d.update(type="rig_error", key=exc.key, rule=exc.rule)
     return [d]
+
+
+def bounded_route(limit: int) -> type[APIRoute]:
+    """A route class that refuses a request body over ``limit`` bytes (plus multipart framing) with 413
+    *before* the body is parsed: FastAPI spools a whole multipart upload to disk before any
+    dependency runs, so a check in the handler would come after an unbounded upload was stored.
+    A declared ``Content-Length`` is checked at once; a chunked body is counted as it arrives."""
+    slack = 64 * 1024   # multipart boundaries and part headers
+
+    def too_large() -> HTTPException:
+        return HTTPException(413, f"upload larger than {limit // 2**20} MiB ({limit} bytes); split the measurement")
+
+    class Bounded(APIRoute):
+        def get_route_handler(self):
+            handler = super().get_route_handler()
+
+            async def bounded(request: Request):
+                declared = request.headers.get("content-length")
+                if declared is not None and (not declared.isdigit() or int(declared) > limit + slack):
+                    raise too_large()
+                seen = 0
+                receive = request.receive
+
+                async def counting():
+                    nonlocal seen
+                    msg = await receive()
+                    seen += len(msg.get("body", b""))
+                    if seen > limit + slack:
+                        raise too_large()
+                    return msg
+
+                return await handler(Request(request.scope, counting, request._send))
+
+            return bounded
+
+    return Bounded
 
 
 def make_router(store: SessionStore | Callable[[], SessionStore | None], require_viewer: Callable,
@@ -72,7 +130,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         except SessionNotFound:
             raise HTTPException(404, f"no session {session_id!r}") from None
 
-    @router.get("", summary="List sessions, newest first")
+    @router.get("", responses=_responses(401, 422, 503), summary="List sessions, newest first")
     def list_sessions(_: Any = viewer, rig: str | None = None,
                       kind: Literal["live", "imported", "replay"] | None = None,
                       since: datetime | None = Query(None, description="started at or after (ISO 8601)"),
@@ -82,14 +140,18 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
                                            offset=offset)
         return {"items": items, "total": total, "limit": limit, "offset": offset}
 
-    @router.get("/{session_id}", summary="One session's metadata, gaps, events and analyses")
+    @router.get("/{session_id}", responses=_responses(401, 404, 503), summary="One session's metadata, gaps, events and analyses")
     def get_session(session_id: str, _: Any = viewer) -> dict[str, Any]:
         info = get_or_404(session_id)
         info["events"] = the_store().events(session_id)
         return info
 
-    @router.get("/{session_id}/samples", summary="Samples as JSON columns, decimated to max_points")
-    def samples(session_id: str, _: Any = viewer, t0: float | None = None, t1: float | None = None,
+    @router.get("/{session_id}/samples", responses=_responses(401, 404, 422, 503), summary="Samples as JSON columns, decimated to max_points")
+    def samples(session_id: str, _: Any = viewer,
+                t0: float | None = Query(None, allow_inf_nan=False, ge=-MAX_TIME_S, le=MAX_TIME_S,
+                                         description="from this time (s, session clock); finite"),
+                t1: float | None = Query(None, allow_inf_nan=False, ge=-MAX_TIME_S, le=MAX_TIME_S,
+                                         description="up to this time (s); finite"),
                 channels: str | None = Query(None, description="comma-separated; default all"),
                 max_points: int = Query(2000, ge=2, le=MAX_POINTS)) -> dict[str, Any]:
         info = get_or_404(session_id)
@@ -104,7 +166,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         if (t0 is not None or t1 is not None) and info["rate_hz"] and info["duration"]:
             lo = info["t_first"] if t0 is None else max(t0, info["t_first"])
             hi = info["t_last"] if t1 is None else min(t1, info["t_last"])
-            n_est = min(n_est, max(0, int((hi - lo) * info["rate_hz"]) + 1))
+            n_est = min(n_est, max(0, int(max(0.0, hi - lo) * info["rate_hz"]) + 1))
         step = max(1, -(-n_est // max_points))
         idx = [names.index(c) for c in want]
         parts, seen = [], 0
@@ -116,7 +178,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         return {"id": info["id"], "step": step, "n": seen,
                 "columns": {c: data[:, j].tolist() for j, c in enumerate(want)}}
 
-    @router.get("/{session_id}/download", summary="Download as CSV (spec format), Parquet, MAT or the rig TOML")
+    @router.get("/{session_id}/download", responses=_responses(401, 404, 422, 503), summary="Download as CSV (spec format), Parquet, MAT or the rig TOML")
     def download(session_id: str, _: Any = viewer,
                  format: Literal["csv", "parquet", "mat", "toml"] = "csv") -> Response:
         get_or_404(session_id)
@@ -127,7 +189,14 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         return StreamingResponse(chunks, media_type=media,
                                  headers={"Content-Disposition": f'attachment; filename="{name}"'})
 
-    @router.post("/import", status_code=201, summary="Import a rig TOML and a measurement CSV as a session")
+    def bounded_post(path: str, **kw):
+        def deco(fn):
+            router.add_api_route(path, fn, methods=["POST"], route_class_override=bounded_route(max_upload_bytes),
+                                 **kw)
+            return fn
+        return deco
+
+    @bounded_post("/import", status_code=201, responses=_responses(400, 401, 403, 413, 422, 503), summary="Import a rig TOML and a measurement CSV as a session")
     def import_session(measurement: Annotated[UploadFile, File(description="measurement CSV")],
                        rig: Annotated[UploadFile | None, File(description="rig TOML")] = None,
                        rig_name: Annotated[str | None, Form(description="or a built-in rig's name")] = None,
@@ -165,7 +234,7 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
                                 status_code=422)
         return JSONResponse({"id": sid, "session": the_store().get_session(sid)}, status_code=201)
 
-    @router.delete("/{session_id}", status_code=204, summary="Delete a session (operator)")
+    @router.delete("/{session_id}", status_code=204, responses=_responses(401, 403, 404, 409, 503), summary="Delete a session (operator)")
     def delete_session(session_id: str, _: Any = operator) -> Response:
         info = get_or_404(session_id)
         if info["end_reason"] is None:

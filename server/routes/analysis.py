@@ -16,7 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from plant.errors import InputError
 from server.auth import Operator, Viewer
-from server.routes.deps import ExperimentDep, Manager
+from server.routes.deps import ExperimentDep, Manager, Num, responses
 
 router = APIRouter(tags=["analysis"])
 
@@ -70,7 +70,7 @@ class ProgrammeIn(BaseModel):
     driver: str = Field("sim", min_length=1, max_length=100)
     driver_options: dict[str, Any] = Field(default_factory=dict)
     controller: str | None = Field(None, max_length=100, description="override the programme's controller")
-    time_scale: float = Field(1.0, ge=0.1, le=1.0, description="run the programme this much faster in time")
+    time_scale: Num = Field(1.0, ge=0.1, le=1.0, description="run the programme this much faster in time")
 
 
 class AnalysisIn(BaseModel):
@@ -83,21 +83,29 @@ class AnalysisIn(BaseModel):
 
 
 @router.post("/api/sessions/{session_id}/analysis", status_code=status.HTTP_202_ACCEPTED,
+             responses=responses(400, 401, 404, 422, 429, 503),
              summary="analyse a session (live or imported): returns a job")
-def start_analysis(session_id: str, request: Request, _: Viewer, body: AnalysisIn | None = None) -> dict[str, Any]:
+def start_analysis(session_id: str, request: Request, who: Viewer, body: AnalysisIn | None = None) -> dict[str, Any]:
+    """The operator's result is stored with the session; a viewer's is shown but not stored.
+
+    ``body.effects``: user effects (spec §3.2) fitted beside the library."""
     from plant.effects.user import load_effects
+    from server.analysis_jobs import QueueFull
 
     user = load_effects(body.effects, source="effects") if body and body.effects else []  # 422 naming the token
     with _session_404():
-        return _jobs(request).start(session_id, user_effects=user).view()
+        try:
+            return _jobs(request).start(session_id, keep=who.is_operator, user_effects=user).view()
+        except QueueFull as exc:
+            raise HTTPException(status.HTTP_429_TOO_MANY_REQUESTS, str(exc), headers={"Retry-After": "10"}) from None
 
 
-@router.get("/api/analysis/{job_id}", summary="progress of an analysis job, then its result (spec §3)")
+@router.get("/api/analysis/{job_id}", responses=responses(401, 404, 422), summary="progress of an analysis job, then its result (spec §3)")
 def get_job(job_id: str, request: Request, _: Viewer) -> dict[str, Any]:
     return _jobs(request).get(job_id).view()
 
 
-@router.get("/api/analysis/{job_id}/series", summary="curves to plot: measured, nominal and final model, residuals")
+@router.get("/api/analysis/{job_id}/series", responses=responses(401, 404, 422, 503), summary="curves to plot: measured, nominal and final model, residuals")
 def job_series(job_id: str, request: Request, _: Viewer, points: int = 3000) -> dict[str, Any]:
     jobs = _jobs(request)
     job = jobs.get(job_id)
@@ -111,7 +119,7 @@ def job_series(job_id: str, request: Request, _: Viewer, points: int = 3000) -> 
     return out
 
 
-@router.post("/api/sessions/{session_id}/simulate", summary="the model with these effects: curves and error")
+@router.post("/api/sessions/{session_id}/simulate", responses=responses(400, 401, 404, 422, 503), summary="the model with these effects: curves and error")
 def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dict[str, Any]:
     from analysis.api import simulate_choice
     from plant.effects import Effect, apply_effects
@@ -123,7 +131,7 @@ def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> 
     return simulate_choice(res, effects)
 
 
-@router.post("/api/sessions/{session_id}/ghost", summary="draw the model with these effects as the 3D view's ghost")
+@router.post("/api/sessions/{session_id}/ghost", responses=responses(400, 401, 404, 422, 503), summary="draw the model with these effects as the 3D view's ghost")
 def ghost(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dict[str, Any]:
     """While the session is replayed, the 3D view draws this model translucent beside the measured arm."""
     from analysis.api import ghost_states
@@ -142,15 +150,15 @@ def ghost(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dic
     return {"session": session_id, "label": label, "samples": int(len(t))}
 
 
-@router.get("/api/experiments/{experiment_id}/monitor", summary="the live model monitor of a run")
-def monitor(exp: ExperimentDep, _: Viewer) -> dict[str, Any]:
+@router.get("/api/experiments/{experiment_id}/monitor", responses=responses(401, 404), summary="the live model monitor of a run")
+def monitor(_: Viewer, exp: ExperimentDep) -> dict[str, Any]:
     mon = getattr(exp, "monitor", None)
     if mon is None:
         return {"state": "off", "message": "no model monitor on this run"}
     return mon.view()
 
 
-@router.get("/api/guided", summary="guided experiments for a rig: which run exposes which effect")
+@router.get("/api/guided", responses=responses(401, 404, 422), summary="guided experiments for a rig: which run exposes which effect")
 def guided(rig: str, manager: Manager, _: Viewer) -> list[dict[str, Any]]:
     from analysis.guided import programmes
 
@@ -159,7 +167,7 @@ def guided(rig: str, manager: Manager, _: Viewer) -> list[dict[str, Any]]:
 
 
 @router.post("/api/programmes", status_code=status.HTTP_201_CREATED,
-             summary="run a guided experiment, then analyse it")
+             responses=responses(400, 401, 403, 404, 409, 422, 503), summary="run a guided experiment, then analyse it")
 async def start_programme(body: ProgrammeIn, request: Request, manager: Manager, who: Operator) -> dict[str, Any]:
     import asyncio
 
@@ -179,7 +187,7 @@ async def start_programme(body: ProgrammeIn, request: Request, manager: Manager,
     return run.view()
 
 
-@router.get("/api/programmes/{experiment_id}", summary="a guided experiment's progress and its analysis job")
+@router.get("/api/programmes/{experiment_id}", responses=responses(401, 404), summary="a guided experiment's progress and its analysis job")
 def get_programme(experiment_id: str, request: Request, _: Viewer) -> dict[str, Any]:
     from server.experiments import NotFound
 
@@ -197,7 +205,7 @@ def get_programme(experiment_id: str, request: Request, _: Viewer) -> dict[str, 
     return out
 
 
-@router.get("/api/modeshapes", summary="the thesis's measured mode shapes against the model's")
+@router.get("/api/modeshapes", responses=responses(401, 404, 422), summary="the thesis's measured mode shapes against the model's")
 def modeshapes(manager: Manager, _: Viewer, table: str | None = None, rig: str | None = None) -> Any:
     from analysis.modeshapes import all_tables, compare, curve
 
