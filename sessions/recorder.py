@@ -1,21 +1,32 @@
-"""The recorder: ticks in from the loop's side, chunks out to the store on a writer thread.
+"""The recorder: ticks in from the loop's side, through a local spool, into the store. Loses nothing.
 
 The caller (the web process reading the loop's shared-memory ring) calls
 :meth:`Recorder.append` with blocks of ticks. ``append`` only copies rows into
-a chunk buffer (``chunk_seconds`` of samples) and, when it is full, hands the
-chunk to the writer thread through a queue; it never waits for the database.
+a chunk buffer (``chunk_seconds`` of samples) and, when it is full (or after
+``flush_seconds`` of wall clock), hands the chunk to the **spooler** thread
+through an unbounded queue; it never waits for a disk or a database.
 
-Back-pressure is a budget of ``max_queue_chunks`` chunks handed over but not
-yet committed. When it is spent (storage fell behind) the chunk is dropped,
-the loop side carries on, and the session gets an explicit gap row (first and
-last missing sample's t and cycle, how many). The same budget bounds what a
-``kill -9`` can lose: at most ``max_queue_chunks + 1`` chunks, 0.9 s with the
-defaults (0.1 s chunks, 8 in flight). A partly filled chunk is handed over
-after ``flush_seconds`` (wall clock) even when the rate is low.
+The spooler appends every chunk, gap, event and finally the close to the
+session's spool file (:mod:`sessions.spool`: append-only, a CRC-32 per
+record, ``fsync`` once per batch) under ``spool_dir``. The **drainer** thread
+reads the spool back and copies it into the store in transactions of up to
+64 records (:meth:`SessionStore.apply_spool`); the store keeps the id of the
+last record it holds in the same transaction, so every record is stored
+exactly once whatever fails in between. When the store is slow (a held write
+lock), the spool simply grows; when it is unreachable (PostgreSQL gone), the
+drainer waits until the store is back (its schema checked) and carries on,
+and if the database came back empty the session is refilled from record 0.
+The spool file is deleted once the close is stored. After a ``kill -9``,
+what reached the file (the OS keeps it; only a power cut can lose the last
+unsynced batch) is stored at the next start (:meth:`SessionStore.mark_unfinished_crashed`).
 
-Ticks missing from what the recorder is fed (a jump in the ``cycle`` column:
-the ring overran before the reader got there) are recorded as gaps too, with
-reason ``source``.
+So samples are lost only when the spool itself cannot be written (a full
+disk): those chunks become a gap with reason ``spool-error: …``. Ticks
+missing from what the recorder is fed (a jump in the ``cycle`` column: the
+ring overran before the reader got there) are gaps with reason ``source``.
+
+Chunks carry a key: the session-wide index of their first sample (``seq`` in
+``session_chunks``); the store does not insert a key twice.
 """
 
 from __future__ import annotations
@@ -23,26 +34,38 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from sessions import chunks as codec
-from sessions.store import SessionStore, encode_block
+from sessions import spool as sp
+from sessions.store import SessionNotFound, SessionStore, SpoolRewind, StoreUnavailable
+from sessions.tables import iso, now
 
 log = logging.getLogger(__name__)
 
 _STOP = object()
-_MAX_BATCH = 64          # chunks per transaction: batches grow only when storage is behind
-_RETRIES = (0.05, 0.2)   # s between attempts at a failed write before its chunks become a gap
+_SPOOL_BATCH = 256       # queue items per spool write and fsync (batches grow only when the disk is behind)
+_DRAIN_BATCH = 64        # spool records per store transaction
+_BACKOFF = (0.05, 1.0)   # s: first and longest pause before a failed store write is tried again
 
 
 @dataclass(frozen=True)
 class RecorderStats:
-    """Counts since start, in samples (rows) unless named otherwise."""
+    """Counts since start, in samples (rows) unless named otherwise.
+
+    ``dropped``: samples lost because the spool could not be written;
+    ``missing_upstream``: samples missing in what the recorder was fed;
+    ``queued_chunks``: chunks handed over and not yet in the store;
+    ``spooled_chunks``: of those, chunks in the spool file;
+    ``write_errors``: failed store transactions (each retried; nothing is lost by them).
+    """
 
     appended: int
     written: int
@@ -51,6 +74,7 @@ class RecorderStats:
     gaps: int
     queued_chunks: int
     write_errors: int
+    spooled_chunks: int = 0
 
 
 class Recorder:
@@ -59,55 +83,93 @@ class Recorder:
     Parameters
     ----------
     store : the session store
-    session_id : an open session (``store.create_session``)
+    session_id : the session's id: an open session (``store.create_session``),
+        or, with ``meta``, a new id (``uuid.uuid4().hex``) that the recorder
+        creates in the store itself, so recording can start while the store
+        is unavailable
     channels : tick column names, ``t`` first (e.g. ``drivers.telemetry.names(kind)``)
     chunk_seconds : samples per chunk = round(chunk_seconds × rate_hz)
     rate_hz : the loop rate, Hz
-    max_queue_chunks : chunks handed to the writer and not yet committed
+    max_queue_chunks : not used any more (chunks are spooled, never dropped); kept for callers
     flush_seconds : hand over a partly filled chunk after this long (wall clock)
-    codec : chunk codec (:mod:`sessions.chunks`)
+    codec : chunk codec in the store (:mod:`sessions.chunks`)
+    spool_dir : the spool's folder (default ``store.spool_dir``, the data folder's ``spool``)
+    meta : the session's metadata as for ``store.create_session`` (see ``session_id``)
 
     ``append`` belongs to one thread (the one feeding ticks); ``event`` and
     ``gap`` may be called from any thread.
     """
 
     def __init__(self, store: SessionStore, session_id: str, channels: list[str], chunk_seconds: float = 0.1,
-                 rate_hz: float = 1000.0, max_queue_chunks: int = 8, flush_seconds: float = 0.25,
-                 codec: str = codec.DEFAULT_CODEC):
+                 rate_hz: float = 1000.0, max_queue_chunks: int | None = None, flush_seconds: float = 0.25,
+                 codec: str = codec.DEFAULT_CODEC, spool_dir: Path | str | None = None,
+                 meta: dict[str, Any] | None = None):
         channels = [str(c) for c in channels]
         if not channels or channels[0] != "t":
             raise ValueError(f"channels must start with 't' (time, s), got {channels[:3]}")
         if not (math.isfinite(rate_hz) and rate_hz > 0 and math.isfinite(chunk_seconds) and chunk_seconds > 0):
             raise ValueError(f"rate_hz = {rate_hz!r}, chunk_seconds = {chunk_seconds!r}: must be > 0")
-        if max_queue_chunks < 1:
-            raise ValueError(f"max_queue_chunks = {max_queue_chunks!r}: must be >= 1")
+        if codec not in globals()["codec"].CODECS:
+            raise ValueError(f"codec = {codec!r}: must be one of {', '.join(globals()['codec'].CODECS)}")
         self.store, self.session_id, self.channels = store, session_id, channels
         self.rate_hz, self.codec, self.flush_seconds = float(rate_hz), codec, float(flush_seconds)
+        folder = spool_dir if spool_dir is not None else getattr(store, "spool_dir", None)
+        if folder is None:
+            folder = Path(tempfile.gettempdir()) / "armlab-spool"
+            log.warning("recorder %s: the store has no data folder; spooling to %s", session_id, folder)
+        self.spool_path = sp.path_for(folder, session_id)
+        self._meta = meta
         self._ncols = len(channels)
         self._chunk_rows = max(1, int(round(chunk_seconds * rate_hz)))
         self._ci = channels.index("cycle") if "cycle" in channels else None
-        self._budget = threading.BoundedSemaphore(max_queue_chunks)
         self._q: queue.SimpleQueue = queue.SimpleQueue()
         self._buf = np.empty((self._chunk_rows, self._ncols))
         self._fill = 0
         self._buf_since = 0.0
-        self._seq = 0
-        self._gap: dict[str, Any] | None = None      # dropped rows not yet reported
+        self._next_sample = 0                        # session-wide index of the next sample: the chunk key
         self._last: np.ndarray | None = None         # last row appended (for cycle continuity)
-        self._thread: threading.Thread | None = None
+        self._spooler: threading.Thread | None = None
+        self._drainer: threading.Thread | None = None
+        self._writer: sp.SpoolWriter | None = None
         self._closed = False
-        self._lock = threading.Lock()                # guards the counters the writer updates
+        self._lock = threading.Lock()                # guards the counters and the spool's published end
+        self._cond = threading.Condition(self._lock)
+        self._synced_end = 0                         # bytes of the spool written and fsync'd
+        self._spool_done = False                     # the spooler has written its last record
+        self._drained = threading.Event()            # the close is in the store; the spool is gone
+        self._pending: list[tuple[int, bytes]] = []  # non-chunk records a failed spool write kept back
         self._appended = self._written = self._dropped = self._missing = self._ngaps = self._errors = 0
-        self._queued = 0
+        # chunks: handed over, in the spool, lost to a failed spool write, in the store
+        self._emitted = self._spooled = self._dropped_chunks = self._stored = 0
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> "Recorder":
-        """Fix the session's channels and start the writer thread (idempotent)."""
-        if self._thread is None:
-            self.store.set_channels(self.session_id, self.channels, self.rate_hz)
-            self._thread = threading.Thread(target=self._run, name=f"recorder-{self.session_id[:8]}",
-                                            daemon=True)
-            self._thread.start()
+        """Open the spool and start the spooler and drainer threads (idempotent). Never waits for the store."""
+        if self._spooler is None:
+            meta = self._meta
+            if meta is None:
+                try:      # what is needed to recreate the session should the database lose it
+                    meta = self.store.session_snapshot(self.session_id)
+                except SessionNotFound:
+                    raise
+                except StoreUnavailable as exc:
+                    log.warning("recorder %s: no snapshot of the session row (%s)", self.session_id, exc.reason)
+            self._writer = sp.SpoolWriter(self.spool_path)
+            first = []
+            if self._writer.next_id == 0:
+                first = [(sp.META, sp.json_payload(meta or {"id": self.session_id})),
+                         (sp.CHANNELS, sp.json_payload({"channels": self.channels, "rate_hz": self.rate_hz}))]
+            self._meta_row = meta
+            if first:
+                self._spool_write(first)
+            register = getattr(self.store, "register_recorder", None)
+            if register is not None:
+                register(self)
+            tag = self.session_id[:8]
+            self._spooler = threading.Thread(target=self._spool_run, name=f"spool-{tag}", daemon=True)
+            self._drainer = threading.Thread(target=self._drain_run, name=f"drain-{tag}", daemon=True)
+            self._spooler.start()
+            self._drainer.start()
         return self
 
     def __enter__(self) -> "Recorder":
@@ -116,22 +178,30 @@ class Recorder:
     def __exit__(self, exc_type, *_):
         self.close("error" if exc_type else "stopped")
 
-    def close(self, end_reason: str = "stopped", timeout: float = 30.0) -> None:
-        """Flush what is buffered, wait for the writer, then close the session (idempotent)."""
+    def close(self, end_reason: str = "stopped", timeout: float = 30.0) -> bool:
+        """Flush what is buffered and spool the close; wait up to ``timeout`` s until it is in the store.
+
+        Returns True when the session is closed in the store. False means the
+        store is unavailable or slow: the drainer goes on in the background
+        and closes the session when the store is back (or the next start
+        does, from the spool, with this end reason). Idempotent.
+        """
         if self._closed:
-            return
+            return self._drained.is_set()
         self._closed = True
-        if self._thread is None:
+        if self._spooler is None:
             self.start()
         if self._fill:
-            # closing is off the loop's path, so the last chunk may wait for room
-            self._emit(block_for=timeout)
-        self._report_gap()
+            self._emit()
+        self._q.put(("close", {"end_reason": str(end_reason), "ended_at": iso(now())}))
         self._q.put(_STOP)
-        self._thread.join(timeout)
-        if self._thread.is_alive():
-            log.error("recorder %s: writer did not finish within %.0f s", self.session_id, timeout)
-        self.store.close_session(self.session_id, end_reason)
+        self._spooler.join()
+        done = self._drained.wait(timeout)
+        if not done:
+            log.warning("recorder %s: the store has not taken the spool within %.0f s (%s); it is closed "
+                        "when the store is back", self.session_id, timeout, self.store.health().get("reason")
+                        if hasattr(self.store, "health") else "")
+        return done
 
     # ------------------------------------------------------------------ loop side
     def append(self, rows: np.ndarray) -> None:
@@ -149,7 +219,8 @@ class Recorder:
         if self._ci is not None:
             self._check_cycles(rows)
         self._last = rows[-1].copy()
-        self._appended += n
+        with self._lock:
+            self._appended += n
         i = 0
         while i < n:
             if self._fill == 0:
@@ -165,12 +236,11 @@ class Recorder:
 
     def event(self, t: float | None, kind: str, payload: Any = None) -> None:
         """A timed event (setpoint, gains …), written in order with the samples. Never waits."""
-        self._q.put(("event", (t, kind, payload)))
+        self._q.put(("event", [t, kind, payload]))
 
     def gap(self, samples_lost: int, t_from: float | None = None, t_to: float | None = None,
             cycle_from: int | None = None, cycle_to: int | None = None, reason: str = "source") -> None:
         """Record samples the caller knows it lost before they reached the recorder."""
-        self._report_gap()
         with self._lock:
             self._missing += int(samples_lost)
             self._ngaps += 1
@@ -181,7 +251,8 @@ class Recorder:
     def stats(self) -> RecorderStats:
         with self._lock:
             return RecorderStats(self._appended, self._written, self._dropped, self._missing, self._ngaps,
-                                 self._queued, self._errors)
+                                 self._emitted - self._stored - self._dropped_chunks, self._errors,
+                                 self._spooled - self._stored)
 
     def _check_cycles(self, rows: np.ndarray) -> None:
         ci = self._ci
@@ -201,104 +272,153 @@ class Recorder:
         self.gap(lost, t_from=float(before[0] + h), t_to=float(after[0] - h),
                  cycle_from=int(before[ci] + 1), cycle_to=int(after[ci] - 1), reason="source")
 
-    def _emit(self, block_for: float | None = None) -> None:
+    def _emit(self) -> None:
         block = self._buf[:self._fill].copy()
         self._fill = 0
-        ok = self._budget.acquire(timeout=block_for) if block_for else self._budget.acquire(blocking=False)
-        if not ok:
-            self._drop(block, "overflow")
-            return
-        self._report_gap()
+        key = self._next_sample
+        self._next_sample += len(block)
         with self._lock:
-            self._queued += 1
-        self._q.put(("chunk", block))
+            self._emitted += 1
+        self._q.put(("chunk", (key, block)))
 
-    def _drop(self, block: np.ndarray, reason: str) -> None:
-        ci = self._ci
-        with self._lock:
-            self._dropped += len(block)
-            g = self._gap
-            if g is None or g["reason"] != reason:
-                if g is not None:
-                    self._gap = None
-                    self._q.put(("gap", g))
-                self._ngaps += 1
-                g = self._gap = {"t_from": float(block[0, 0]), "cycle_from": None if ci is None else int(block[0, ci]),
-                                 "samples_lost": 0, "reason": reason}
-            g["t_to"] = float(block[-1, 0])
-            g["cycle_to"] = None if ci is None else int(block[-1, ci])
-            g["samples_lost"] += len(block)
-
-    def _report_gap(self) -> None:
-        with self._lock:
-            g, self._gap = self._gap, None
-        if g is not None:
-            self._q.put(("gap", g))
-
-    # ------------------------------------------------------------------ writer thread
-    def _run(self) -> None:
+    # ------------------------------------------------------------------ spooler thread
+    def _spool_run(self) -> None:
         stop = False
         while not stop:
             items = [self._q.get()]
-            while len(items) < _MAX_BATCH:
+            while len(items) < _SPOOL_BATCH:
                 try:
                     items.append(self._q.get_nowait())
                 except queue.Empty:
                     break
-            blocks, gaps, events = [], [], []
+            records: list[tuple[int, bytes]] = []
             for it in items:
                 if it is _STOP:
                     stop = True
                 elif it[0] == "chunk":
-                    blocks.append(encode_block(self._seq, it[1], self.codec))
-                    self._seq += 1
+                    records.append((sp.CHUNK, sp.chunk_payload(*it[1])))
                 elif it[0] == "gap":
-                    gaps.append(it[1])
+                    records.append((sp.GAP, sp.json_payload(it[1])))
+                elif it[0] == "event":
+                    records.append((sp.EVENT, sp.json_payload(it[1])))
                 else:
-                    events.append(it[1])
-            self._write(blocks, gaps, events)
+                    records.append((sp.CLOSE, sp.json_payload(it[1])))
+            self._spool_write(records)
+        if self._pending:
+            self._write_past_spool()
+        self._writer.close()
+        with self._cond:
+            self._spool_done = True
+            self._cond.notify_all()
 
-    def _write(self, blocks: list, gaps: list, events: list) -> None:
-        if not (blocks or gaps or events):
+    def _spool_write(self, records: list[tuple[int, bytes]]) -> None:
+        """Append and fsync one batch; on failure keep the small records and turn the chunks into a gap."""
+        records = self._pending + records
+        self._pending = []
+        n_chunks = sum(1 for k, _ in records if k == sp.CHUNK)
+        try:
+            self._writer.append(records)
+            self._writer.sync()
+        except sp.SpoolError as exc:
+            lost = [sp.Record(0, k, p, 0, 0).chunk()[1] for k, p in records if k == sp.CHUNK]
+            keep = [(k, p) for k, p in records if k != sp.CHUNK]
+            if lost:
+                ci = self._ci
+                n = sum(len(b) for b in lost)
+                log.error("recorder %s: spool write failed, %d samples lost: %s", self.session_id, n, exc)
+                keep.insert(0, (sp.GAP, sp.json_payload({
+                    "t_from": float(lost[0][0, 0]), "t_to": float(lost[-1][-1, 0]),
+                    "cycle_from": None if ci is None else int(lost[0][0, ci]),
+                    "cycle_to": None if ci is None else int(lost[-1][-1, ci]),
+                    "samples_lost": n, "reason": f"spool-error: {exc.strerror or exc}"})))
+                with self._lock:
+                    self._dropped += n
+                    self._ngaps += 1
+                    self._dropped_chunks += len(lost)
+            self._pending = keep      # tried again with the next batch (the disk may have room by then)
             return
-        for attempt, pause in enumerate((*_RETRIES, None)):
-            try:
-                self.store.write_batch(self.session_id, blocks, gaps, events)
+        with self._cond:
+            self._spooled += n_chunks
+            self._synced_end = self._writer.end
+            self._cond.notify_all()
+
+    def _write_past_spool(self) -> None:
+        """At the end, records the spool never took (its gaps, events, the close) go to the store directly."""
+        gaps, events, close = [], [], None
+        for k, p in self._pending:
+            r = sp.Record(0, k, p, 0, 0)
+            if k == sp.GAP:
+                gaps.append(r.json())
+            elif k == sp.EVENT:
+                events.append(tuple(r.json()))
+            elif k == sp.CLOSE:
+                close = r.json()
+        try:
+            self.store.write_batch(self.session_id, [], gaps, events)
+            if close is not None:
+                self.store.close_session(self.session_id, close["end_reason"], close.get("ended_at"))
+            self._pending = []
+        except Exception as exc:   # the disk and the store both failed: say so, nothing else can be done
+            log.error("recorder %s: %d records neither spooled nor stored: %s", self.session_id,
+                      len(self._pending), exc)
+
+    # ------------------------------------------------------------------ drainer thread
+    def _drain_run(self) -> None:
+        pos = 0                      # byte offset of the next record to store
+        first_id = 0                 # id of the record at pos
+        pause = _BACKOFF[0]
+        closed_in_store = False
+        while True:
+            with self._cond:
+                while self._synced_end <= pos and not self._spool_done:
+                    self._cond.wait()
+                end, finished = self._synced_end, self._spool_done
+            if pos >= end and finished:
                 break
-            except Exception as exc:  # any storage failure: the loop side must never see it
+            records = list(sp.read_records(self.spool_path, pos, end, _DRAIN_BATCH))
+            if not records or records[0].id != first_id:
+                log.error("recorder %s: spool unreadable at byte %d", self.session_id, pos)
+                break
+            try:
+                self.store.apply_spool(self.session_id, records, self._meta_row, self.codec)
+            except SpoolRewind as rw:
+                # the store holds less than we had stored (a recreated database): go back to its mark
+                offsets = self._writer.offsets
+                first_id = rw.mark + 1
+                pos = offsets[first_id] if first_id < len(offsets) else end
+                held = [r for r in sp.read_records(self.spool_path, 0, pos) if r.kind == sp.CHUNK]
+                with self._lock:
+                    self._stored = len(held)
+                    self._written = sum(r.chunk()[1].shape[0] for r in held)
+                log.warning("recorder %s: the store has records up to %d only; storing again from there",
+                            self.session_id, rw.mark)
+                continue
+            except StoreUnavailable:
                 with self._lock:
                     self._errors += 1
-                if pause is None:
-                    log.error("recorder %s: write failed %d times, %d samples lost: %s", self.session_id,
-                              attempt + 1, sum(b[1].shape[0] for b in blocks), exc)
-                    self._write_failed(blocks, gaps, events, exc)
-                    return
-                time.sleep(pause)
-        with self._lock:
-            self._written += sum(b[1].shape[0] for b in blocks)
-            self._queued -= len(blocks)
-        for _ in blocks:
-            self._budget.release()
-
-    def _write_failed(self, blocks: list, gaps: list, events: list, exc: Exception) -> None:
-        # the chunks are gone; what was lost is itself recorded (with the gaps
-        # and events of the batch) when storage answers again
-        lost = [b[1] for b in blocks]
-        with self._lock:
-            self._queued -= len(blocks)
-        for _ in blocks:
-            self._budget.release()
-        if lost:
+                self.store.wait_available()
+                if getattr(self.store, "closed", False):
+                    break
+                continue
+            except Exception as exc:   # busy (a held lock), a timeout …: the records wait in the spool
+                with self._lock:
+                    self._errors += 1
+                log.warning("recorder %s: store write failed (%s: %s); retrying in %.2f s", self.session_id,
+                            type(exc).__name__, str(exc).splitlines()[0] if str(exc) else "", pause)
+                time.sleep(pause)      # a back-off between attempts at a database, not a wait for a thread
+                pause = min(2 * pause, _BACKOFF[1])
+                continue
+            pause = _BACKOFF[0]
+            n_chunks = sum(1 for r in records if r.kind == sp.CHUNK)
+            n_rows = sum(r.chunk()[1].shape[0] for r in records if r.kind == sp.CHUNK)
             with self._lock:
-                self._dropped += sum(len(b) for b in lost)
-                self._ngaps += 1
-            ci = self._ci
-            gaps = [*gaps, {"t_from": float(lost[0][0, 0]), "t_to": float(lost[-1][-1, 0]),
-                            "cycle_from": None if ci is None else int(lost[0][0, ci]),
-                            "cycle_to": None if ci is None else int(lost[-1][-1, ci]),
-                            "samples_lost": sum(len(b) for b in lost),
-                            "reason": f"storage-error: {type(exc).__name__}"}]
-        for g in gaps:
-            self._q.put(("gap", g))
-        for e in events:
-            self._q.put(("event", e))
+                self._written += n_rows
+                self._stored += n_chunks
+            closed_in_store = closed_in_store or any(r.kind == sp.CLOSE for r in records)
+            pos, first_id = records[-1].end, records[-1].id + 1
+        unregister = getattr(self.store, "unregister_recorder", None)
+        if unregister is not None:
+            unregister(self)
+        if closed_in_store and not self._pending:
+            self.spool_path.unlink(missing_ok=True)
+            self._drained.set()

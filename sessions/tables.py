@@ -44,11 +44,14 @@ SESSIONS = sa.Table(
     sa.Column("t_last", sa.Float),
     sa.Column("nonfinite", sa.JSON),   # channels with a NaN/inf anywhere (no estimator …), in channel order
     sa.Column("meta", sa.JSON),
+    sa.Column("spool_mark", sa.BigInteger),   # last spool record held (sessions.spool); NULL: none
 )
 CHUNKS = sa.Table(
     "session_chunks", metadata,
     sa.Column("session_id", sa.String(32), sa.ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True),
-    sa.Column("seq", sa.Integer, primary_key=True, autoincrement=False),
+    # the chunk's key: the session-wide index of its first sample (the recorder's; an importer's
+    # running chunk number works too: it only has to grow with t)
+    sa.Column("seq", sa.BigInteger, primary_key=True, autoincrement=False),
     sa.Column("t0", sa.Float, nullable=False),
     sa.Column("t1", sa.Float, nullable=False),
     sa.Column("n", sa.Integer, nullable=False),
@@ -92,20 +95,10 @@ CHILDREN = (CHUNKS, GAPS, EVENTS, ANALYSES)
 
 # --------------------------------------------------------------------------- helpers
 def create_or_upgrade(engine: sa.Engine) -> None:
-    """Create missing tables, and add columns a newer armlab defines to tables an older one made.
+    """Create or migrate the tables to the newest revision (Alembic, race-free: :mod:`sessions.migrations`)."""
+    from sessions import migrations
 
-    Only nullable columns are ever added, so an upgrade is one ``ALTER TABLE
-    … ADD COLUMN`` each, and rows written before simply hold NULL there.
-    """
-    metadata.create_all(engine)
-    insp = sa.inspect(engine)
-    with engine.begin() as c:
-        for table in metadata.sorted_tables:
-            have = {col["name"] for col in insp.get_columns(table.name)}
-            for col in table.columns:
-                if col.name not in have and col.nullable:
-                    kind = col.type.compile(dialect=engine.dialect)
-                    c.exec_driver_sql(f'ALTER TABLE {table.name} ADD COLUMN "{col.name}" {kind}')
+    migrations.upgrade(engine)
 
 
 def sqlite_pragmas(dbapi_conn, _record) -> None:
@@ -182,6 +175,7 @@ def dumps(o: Any) -> str:
 def row_dict(r) -> dict[str, Any]:
     """A ``sessions`` row as a dict: dates as ISO text, ``duration`` (s) added."""
     out = dict(r._mapping)
+    out.pop("spool_mark", None)     # the recorder's bookkeeping
     for k in ("started_at", "ended_at"):
         if k in out:
             out[k] = iso(out[k])

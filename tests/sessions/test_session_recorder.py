@@ -1,4 +1,4 @@
-"""The recorder on both backends: exact samples, chunking, back-pressure as gaps, storage errors."""
+"""The recorder on both backends: exact samples, chunking, storage behind or failing loses nothing."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ def cycles_of(store, sid) -> np.ndarray:
 def test_every_tick_arrives_exactly(store, block):
     X = ticks("flexible_arm", 1.0)
     sid = store.create_session(live_meta())
-    rec = Recorder(store, sid, NAMES, max_queue_chunks=1000).start()
+    rec = Recorder(store, sid, NAMES).start()
     rec.event(0.25, "setpoint", {"theta": 0.3})
     for i in range(0, len(X), block):
         rec.append(X[i:i + block])
@@ -42,7 +42,7 @@ def test_every_tick_arrives_exactly(store, block):
 def test_one_row_at_a_time_and_flush_by_time(store):
     X = ticks("flexible_arm", 0.05)
     sid = store.create_session(live_meta())
-    rec = Recorder(store, sid, NAMES, flush_seconds=0.0, max_queue_chunks=1000).start()   # each append is due
+    rec = Recorder(store, sid, NAMES, flush_seconds=0.0).start()   # each append is due
     for row in X:
         rec.append(row)
     rec.close("stopped")
@@ -56,43 +56,36 @@ class SlowStore:
     def __init__(self, store):
         self._store, self.gate = store, threading.Event()
 
-    def write_batch(self, *a, **kw):
+    def apply_spool(self, *a, **kw):
         self.gate.wait()
-        return self._store.write_batch(*a, **kw)
+        return self._store.apply_spool(*a, **kw)
 
     def __getattr__(self, name):
         return getattr(self._store, name)
 
 
 @pytest.mark.timeout(60)   # a deadlock guard: append must return while the writer is stuck
-def test_storage_falling_behind_drops_chunks_as_recorded_gaps(store):
+def test_storage_falling_behind_loses_nothing(store):
+    """Storage stuck for a second of ticks: everything waits in the spool and arrives exactly once."""
     X = ticks("flexible_arm", 2.0)
     slow = SlowStore(store)
     sid = store.create_session(live_meta())
-    rec = Recorder(slow, sid, NAMES, max_queue_chunks=3).start()
-    for i in range(0, 1000, 50):          # 1 s while the writer is stuck: 3 chunks fit, 7 are dropped
+    rec = Recorder(slow, sid, NAMES).start()
+    for i in range(0, 1000, 50):          # 1 s while the writer is stuck
         rec.append(X[i:i + 50])
     mid = rec.stats
-    assert mid.dropped == 700 and mid.written == 0 and mid.queued_chunks == 3
+    assert mid.dropped == 0 and mid.written == 0 and mid.queued_chunks == 10
     slow.gate.set()                        # storage recovers
     for i in range(1000, 2000, 50):
         rec.append(X[i:i + 50])
-    rec.close("stopped")
+    assert rec.close("stopped") is True
     st = rec.stats
-    assert st.appended == 2000 and st.written + st.dropped == 2000 and st.dropped >= 700
-    kept = cycles_of(store, sid)
-    assert len(kept) == st.written
+    assert (st.appended, st.written, st.dropped, st.gaps, st.queued_chunks, st.spooled_chunks) == \
+        (2000, 2000, 0, 0, 0, 0)
     s = store.get_session(sid)
-    lost = set()
-    for g in s["gaps"]:
-        assert g["reason"] == "overflow"
-        assert g["samples_lost"] == g["cycle_to"] - g["cycle_from"] + 1
-        assert g["t_from"] == X[g["cycle_from"], 0] and g["t_to"] == X[g["cycle_to"], 0]
-        lost |= set(range(g["cycle_from"], g["cycle_to"] + 1))
-    assert s["samples_lost"] == st.dropped
-    assert lost.isdisjoint(kept) and lost | set(kept.tolist()) == set(range(2000))   # every tick accounted for
-    assert set(range(300, 1000)) <= lost                  # the stuck second, chunks 4..10
-    assert np.array_equal(store.read_samples(sid)[1], X[kept], equal_nan=True)
+    assert s["gaps"] == [] and s["samples_lost"] == 0 and s["n_gaps"] == 0 and s["n_samples"] == 2000
+    assert np.array_equal(store.read_samples(sid)[1], X, equal_nan=True)
+    assert not rec.spool_path.exists()     # stored and closed: the spool is gone
 
 
 def test_cycles_missing_upstream_become_source_gaps(store):
@@ -116,36 +109,32 @@ class FailingStore:
     def __init__(self, store, n):
         self._store, self.left = store, n
 
-    def write_batch(self, *a, **kw):
+    def apply_spool(self, *a, **kw):
         if self.left > 0:
             self.left -= 1
             raise OSError("disk full")
-        return self._store.write_batch(*a, **kw)
+        return self._store.apply_spool(*a, **kw)
 
     def __getattr__(self, name):
         return getattr(self._store, name)
 
 
-def test_storage_errors_never_reach_the_caller_and_are_recorded(store, monkeypatch):
+def test_storage_errors_never_reach_the_caller_and_lose_nothing(store, monkeypatch):
     import sessions.recorder as recorder_mod
 
-    monkeypatch.setattr(recorder_mod, "_RETRIES", (0.0, 0.0))
+    monkeypatch.setattr(recorder_mod, "_BACKOFF", (0.0, 0.0))
     X = ticks("flexible_arm", 0.3)
     sid = store.create_session(live_meta())
-    failing = FailingStore(store, 3)      # one batch fails all three attempts
+    failing = FailingStore(store, 3)      # the first batch fails three times, then goes through
     rec = Recorder(failing, sid, NAMES).start()
-    rec.append(X[:100])                   # this chunk is lost
-    import time
-    while failing.left:                   # wait for the writer to burn the failures (no timing asserted)
-        time.sleep(0.005)
+    rec.append(X[:100])
     rec.append(X[100:])
-    rec.close("stopped")
+    assert rec.close("stopped") is True
     st = rec.stats
-    assert st.write_errors == 3 and st.dropped == 100 and st.written == 200
-    g = store.get_session(sid)["gaps"]
-    assert len(g) == 1 and g[0]["reason"] == "storage-error: OSError" and g[0]["samples_lost"] == 100
-    assert (g[0]["cycle_from"], g[0]["cycle_to"]) == (0, 99)
-    assert np.array_equal(store.read_samples(sid)[1], X[100:], equal_nan=True)
+    assert st.write_errors == 3 and st.dropped == 0 and st.written == 300
+    s = store.get_session(sid)
+    assert s["gaps"] == [] and s["end_reason"] == "stopped"
+    assert np.array_equal(store.read_samples(sid)[1], X, equal_nan=True)
 
 
 def test_bad_use_is_refused(store):
@@ -166,7 +155,7 @@ def test_concurrent_recorders_and_requests_share_one_store(store):
     """Two experiments recording at once while requests create, annotate and read sessions."""
     X = ticks("flexible_arm", 2.0)
     sids = [store.create_session(live_meta()) for _ in range(2)]
-    recs = [Recorder(store, sid, NAMES, max_queue_chunks=1000).start() for sid in sids]
+    recs = [Recorder(store, sid, NAMES).start() for sid in sids]
 
     def feed(rec):
         for i in range(0, len(X), 10):
