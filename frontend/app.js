@@ -65,11 +65,24 @@ async function refreshStatus() {
     conn.textContent = `server ${lastStatus.version} · ${lastStatus.experiments.length} running`;
     conn.className = 'conn ok';
     renderLatch(lastStatus.estop);
+    renderStore(lastStatus.store);
     for (const fn of statusListeners) fn(lastStatus);
   } catch (e) {
     if (e instanceof ApiError && e.status === 401) askToken(e.message);
     conn.textContent = e instanceof ApiError && e.status === 0 ? 'server unreachable' : `status: ${e.message}`;
     conn.className = 'conn bad';
+  }
+}
+
+/** The session store's banner: shown while it is not ok (recording goes on into the local spool). */
+function renderStore(store) {
+  const box = document.getElementById('store-banner');
+  box.hidden = !store || store.ok;
+  if (store && !store.ok) {
+    const since = store.since ? ` since ${new Date(store.since).toLocaleTimeString()}` : '';
+    box.textContent = `Session store (${store.backend}) unavailable${since}: ${store.reason ?? 'unknown reason'}. ` +
+      `Recording goes on into the local spool (${store.spooled_chunks} chunks waiting); ` +
+      'sessions cannot be listed or opened until it is back.';
   }
 }
 

@@ -2,7 +2,8 @@
 
 Lifespan, opened in this order and closed in the mirror order::
 
-    session store (mark sessions left open by a crash as 'crashed'); /api/sessions uses it
+    session store (migrated; crashed recorders' spools stored, their sessions marked 'crashed'; an
+        unreachable database is retried in the background and session routes answer 503 meanwhile)
     experiment manager (a warm loop process; per-experiment tick consumers)
     3D view (viser on loopback, its publisher thread; a tick consumer per experiment)
     ── serving ──
@@ -116,10 +117,16 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         if sessions_available():
             from sessions.store import SessionStore
 
-            store = SessionStore.from_url(settings.database_url, settings.data_dir)
-            crashed = store.mark_unfinished_crashed()
-            if crashed:
-                log.warning("%d session(s) left open by a previous run marked 'crashed'", len(crashed))
+            from sessions.store import StoreUnavailable
+
+            # an unreachable database does not stop the server: recordings spool, routes answer 503
+            store = SessionStore.from_url(settings.database_url, settings.data_dir, allow_unavailable=True)
+            try:
+                crashed = store.mark_unfinished_crashed()    # after storing what crashed recorders spooled
+                if crashed:
+                    log.warning("%d session(s) left open by a previous run marked 'crashed'", len(crashed))
+            except StoreUnavailable as exc:
+                log.warning("session store unavailable at start-up (%s): recovery runs when it is back", exc.reason)
             if settings.record_sessions:
                 from server.recording import Recordings
 
@@ -183,6 +190,16 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
     @app.exception_handler(DeviceError)
     async def _device(request: Request, exc: DeviceError) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=503)
+
+    if sessions_available():
+        from sessions.store import StoreUnavailable
+
+        @app.exception_handler(StoreUnavailable)
+        async def _store_down(request: Request, exc: StoreUnavailable) -> JSONResponse:
+            st = app.state.store
+            return JSONResponse({"detail": f"the session store is unavailable: {exc.reason}",
+                                 "store": st.health() if st is not None else None}, status_code=503,
+                                headers={"Retry-After": "2"})
 
     from server.analysis_jobs import JobNotFound
     from server.routes import analysis, drivers, estop, experiments, identify, rigs, status, telemetry, viser

@@ -55,7 +55,9 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         the importing user (a string, or its ``name`` or ``role``)
     max_upload_bytes : larger uploads are refused with 413
     """
-    router = APIRouter(prefix="/api/sessions", tags=["sessions"])
+    # 503: the store is not open, or unreachable (sessions.store.StoreUnavailable, mapped by the app)
+    router = APIRouter(prefix="/api/sessions", tags=["sessions"],
+                       responses={503: {"description": "the session store is unavailable; `detail` says why"}})
     # plain Depends defaults: the dependencies are local to this factory, so a
     # string annotation (from __future__) naming them could not be resolved
     viewer, operator = Depends(require_viewer), Depends(require_operator)

@@ -138,6 +138,7 @@ class Recorder:
         self._spool_done = False                     # the spooler has written its last record
         self._drained = threading.Event()            # the close is in the store; the spool is gone
         self._pending: list[tuple[int, bytes]] = []  # non-chunk records a failed spool write kept back
+        self._closed_directly = False                # the close went to the store past a failing spool
         self._appended = self._written = self._dropped = self._missing = self._ngaps = self._errors = 0
         # chunks: handed over, in the spool, lost to a failed spool write, in the store
         self._emitted = self._spooled = self._dropped_chunks = self._stored = 0
@@ -344,19 +345,24 @@ class Recorder:
 
     def _write_past_spool(self) -> None:
         """At the end, records the spool never took (its gaps, events, the close) go to the store directly."""
-        gaps, events, close = [], [], None
+        gaps, events, close, channels = [], [], None, None
         for k, p in self._pending:
             r = sp.Record(0, k, p, 0, 0)
-            if k == sp.GAP:
+            if k == sp.CHANNELS:
+                channels = r.json()
+            elif k == sp.GAP:
                 gaps.append(r.json())
             elif k == sp.EVENT:
                 events.append(tuple(r.json()))
             elif k == sp.CLOSE:
                 close = r.json()
         try:
+            if channels is not None:
+                self.store.set_channels(self.session_id, channels["channels"], channels["rate_hz"])
             self.store.write_batch(self.session_id, [], gaps, events)
             if close is not None:
                 self.store.close_session(self.session_id, close["end_reason"], close.get("ended_at"))
+                self._closed_directly = True
             self._pending = []
         except Exception as exc:   # the disk and the store both failed: say so, nothing else can be done
             log.error("recorder %s: %d records neither spooled nor stored: %s", self.session_id,
@@ -419,6 +425,7 @@ class Recorder:
         unregister = getattr(self.store, "unregister_recorder", None)
         if unregister is not None:
             unregister(self)
-        if closed_in_store and not self._pending:
-            self.spool_path.unlink(missing_ok=True)
+        if (closed_in_store or self._closed_directly) and not self._pending:
+            if self.spool_path.is_file():
+                self.spool_path.unlink()
             self._drained.set()

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from armlab import __version__
 from server.auth import Viewer
@@ -19,12 +19,14 @@ def health() -> dict[str, Any]:
 
 
 @router.get("/api/status", summary="E-stop, running experiments and their loop timing")
-def status(manager: Manager, _: Viewer) -> dict[str, Any]:
+def status(manager: Manager, _: Viewer, request: Request) -> dict[str, Any]:
     """Per running experiment, ``loop`` holds ``rate_hz`` (measured over the last
     ≤ 5 s), ``period_error_p99_us`` (|actual − nominal period|), ``overruns``
     (cycles whose work ended after the next deadline), ``cycles``,
     ``stale_cycles`` (no fresh driver data), the scheduling ``policy`` granted
-    and a ``warning`` when it is not real-time."""
+    and a ``warning`` when it is not real-time. ``store`` is the session
+    store's ``ok``, ``backend``, ``reason`` (why not ok), ``since`` and
+    ``spooled_chunks`` (recorded, not yet in the store); null without a store."""
     exps = []
     warnings: list[str] = []
     for e in manager.running():
@@ -36,4 +38,9 @@ def status(manager: Manager, _: Viewer) -> dict[str, Any]:
                      "controller": e.controller_name, "state": e.state, "session_id": e.session_id,
                      "setpoint": e.setpoint, "loop": loop})
     return {"version": __version__, "estop": manager.estop, "experiments": exps, "warnings": warnings,
-            "max_experiments": manager.settings.loop.max_experiments}
+            "max_experiments": manager.settings.loop.max_experiments, "store": _store(request)}
+
+
+def _store(request: Request) -> dict[str, Any] | None:
+    store = getattr(request.app.state, "store", None)
+    return store.health() if store is not None else None
