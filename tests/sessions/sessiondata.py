@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import sqlite3
 from functools import lru_cache
 
 import numpy as np
+import sqlalchemy as sa
 
 from drivers import telemetry
 from plant.excitation import excitation
@@ -67,3 +69,34 @@ def write_session(store: SessionStore, X: np.ndarray, rig=ARM, chunk_rows: int =
                             for k, i in enumerate(range(0, len(X), chunk_rows))])
     store.close_session(sid, "stopped")
     return sid
+
+
+class HeldLock:
+    """A real write lock on a store's database, held by another connection until released.
+
+    ``url`` None: the SQLite file ``sqlite_path`` (``BEGIN IMMEDIATE``: no other writer);
+    else PostgreSQL (``LOCK TABLE sessions, session_chunks IN EXCLUSIVE MODE``: readers only).
+    """
+
+    def __init__(self, url: str | None, sqlite_path=None):
+        self.url, self.sqlite_path = url, sqlite_path
+
+    def __enter__(self):
+        if not self.url:
+            self.conn = sqlite3.connect(str(self.sqlite_path), isolation_level=None, timeout=30)
+            self.conn.execute("BEGIN IMMEDIATE")
+        else:
+            self.eng = sa.create_engine(self.url)
+            self.conn = self.eng.connect()
+            self.tx = self.conn.begin()
+            self.conn.exec_driver_sql("LOCK TABLE sessions, session_chunks IN EXCLUSIVE MODE")
+        return self
+
+    def __exit__(self, *_):
+        if not self.url:
+            self.conn.execute("ROLLBACK")
+            self.conn.close()
+        else:
+            self.tx.rollback()
+            self.conn.close()
+            self.eng.dispose()

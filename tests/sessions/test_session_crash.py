@@ -1,11 +1,14 @@
-"""Crash safety: a process recording at 1 kHz is killed with SIGKILL; what it wrote survives.
+"""Crash safety: a process recording at 1 kHz is killed with SIGKILL; what it spooled survives.
 
 The child (``crash_child.py``) runs a paced 1 kHz loop of a simulated arm into
 a Recorder. After ~2 s of ticks it gets SIGKILL. Reopened, the session is
-unfinished until start-up marks it ``crashed``; every chunk decodes and
-passes its checksum; the stored ticks are the first M the child produced,
-with no hole, the same physics values as a re-run of the same seed, and
-M is at most one second short of what the child had appended.
+unfinished until start-up (``mark_unfinished_crashed``) stores what the
+child's spool holds and marks it ``crashed``; every chunk decodes and passes
+its checksum; the stored ticks are the first M the child produced, with no
+hole, the same physics values as a re-run of the same seed, and M is at most
+one second short of what the child had appended. In the ``store-locked``
+case the database is write-locked by another connection for the child's
+whole life, so nothing reaches it but through the spool at the next start.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from drivers import telemetry
 from plant.rig import load_rig
 from plant.simulate import Stepper
 from sessions.store import SessionStore
+from sessiondata import HeldLock
 
 HERE = Path(__file__).parent
 RIG = load_rig("flexarm-default")
@@ -48,8 +52,10 @@ def expected_physics(n: int, seed: int) -> np.ndarray:
 
 
 @pytest.mark.timeout(120)
-def test_sigkill_while_recording_loses_at_most_a_second(backend, tmp_path):
+@pytest.mark.parametrize("stall", [False, True], ids=["store-ok", "store-locked"])
+def test_sigkill_while_recording_loses_at_most_a_second(backend, tmp_path, stall):
     url, data_dir = backend
+    lock = HeldLock(url, data_dir / "armlab.db") if stall else None
     seed = 7
     progress = tmp_path / "progress"
     np.zeros(1, np.int64).tofile(progress)
@@ -60,6 +66,8 @@ def test_sigkill_while_recording_loses_at_most_a_second(backend, tmp_path):
     try:
         sid = child.stdout.readline().strip()
         assert len(sid) == 32, f"child did not start: {child.stderr.read() if child.poll() is not None else ''}"
+        if lock is not None:
+            lock.__enter__()
         ticks = np.memmap(progress, dtype=np.int64, mode="r", shape=(1,))
         while ticks[0] < KILL_AFTER_TICKS:
             assert child.poll() is None, child.stderr.read()
@@ -70,12 +78,15 @@ def test_sigkill_while_recording_loses_at_most_a_second(backend, tmp_path):
         if child.poll() is None:
             child.kill()
             child.wait()
+        if lock is not None:
+            lock.__exit__()
     assert child.returncode == -signal.SIGKILL
     appended = int(ticks[0])          # ticks the child had handed to the recorder when it died
 
     store = SessionStore.from_url(url, data_dir)
     try:
-        assert store.get_session(sid)["end_reason"] is None
+        before = store.get_session(sid)
+        assert before["end_reason"] is None
         assert store.mark_unfinished_crashed() == [sid]
         s = store.get_session(sid)
         assert s["end_reason"] == "crashed" and s["ended_at"] is not None
@@ -83,7 +94,10 @@ def test_sigkill_while_recording_loses_at_most_a_second(backend, tmp_path):
         names, X = store.read_samples(sid)
         assert names == NAMES and counts["samples"] == len(X)
         m = len(X)
-        print(f"appended {appended}, stored {m}, lost {appended - m}")
+        print(f"appended {appended}, in the store before recovery {before['n_samples']}, stored {m}, "
+              f"lost {appended - m}")
+        if stall:
+            assert before["n_samples"] < m     # the recovered part came from the spool
         assert appended - m <= int(RIG.sampling.rate), f"lost {appended - m} ticks, more than one second"
         assert m >= KILL_AFTER_TICKS - int(RIG.sampling.rate)
         assert s["gaps"] == []                               # nothing was dropped on the way

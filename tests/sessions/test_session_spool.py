@@ -17,7 +17,7 @@ import sqlalchemy as sa
 from drivers import telemetry
 from sessions import spool as sp
 from sessions.recorder import Recorder
-from sessiondata import live_meta, ticks
+from sessiondata import HeldLock, live_meta, ticks
 
 NAMES = telemetry.names("flexible_arm")
 CYCLE = NAMES.index("cycle")
@@ -69,33 +69,6 @@ def test_a_corrupt_record_ends_the_file(tmp_path):
     assert [r.id for r in sp.read_records(path)] == [0]
 
 
-class HeldLock:
-    """A real write lock on the store's database, held by another connection until released."""
-
-    def __init__(self, store, url):
-        self.store, self.url = store, url
-
-    def __enter__(self):
-        if self.store.backend == "sqlite":
-            self.conn = sqlite3.connect(self.store.engine.url.database, isolation_level=None)
-            self.conn.execute("BEGIN IMMEDIATE")      # SQLite's RESERVED lock: no other writer
-        else:
-            self.eng = sa.create_engine(self.url)
-            self.conn = self.eng.connect()
-            self.tx = self.conn.begin()
-            self.conn.exec_driver_sql("LOCK TABLE sessions, session_chunks IN EXCLUSIVE MODE")
-        return self
-
-    def __exit__(self, *_):
-        if self.store.backend == "sqlite":
-            self.conn.execute("ROLLBACK")
-            self.conn.close()
-        else:
-            self.tx.rollback()
-            self.conn.close()
-            self.eng.dispose()
-
-
 def wait_for(pred, timeout=60.0, what="condition"):
     deadline = time.monotonic() + timeout
     while not pred():
@@ -111,7 +84,7 @@ def test_a_store_stalled_by_a_held_write_lock_loses_and_duplicates_nothing(store
     rec = Recorder(store, sid, NAMES).start()
     rec.append(X[:500])
     wait_for(lambda: rec.stats.written == 500, what="the first half second stored")
-    with HeldLock(store, url):
+    with HeldLock(url, store.engine.url.database):
         t0 = time.monotonic()
         for i in range(500, 3500, 20):          # 3 s of ticks while no one else can write
             rec.append(X[i:i + 20])
