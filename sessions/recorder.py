@@ -8,7 +8,8 @@ through an unbounded queue; it never waits for a disk or a database.
 
 The spooler appends every chunk, gap, event and finally the close to the
 session's spool file (:mod:`sessions.spool`: append-only, a CRC-32 per
-record, ``fsync`` once per batch) under ``spool_dir``. The **drainer** thread
+record; ``fsync`` when the queue is idle and at least every 50 ms while it is
+not) under ``spool_dir``. The **drainer** thread
 reads the spool back and copies it into the store in transactions of up to
 64 records (:meth:`SessionStore.apply_spool`); the store keeps the id of the
 last record it holds in the same transaction, so every record is stored
@@ -53,6 +54,7 @@ log = logging.getLogger(__name__)
 _STOP = object()
 _SPOOL_BATCH = 256       # queue items per spool write and fsync (batches grow only when the disk is behind)
 _DRAIN_BATCH = 64        # spool records per store transaction
+_SYNC_SECONDS = 0.05     # longest time between fsyncs of the spool while records keep coming
 _BACKOFF = (0.05, 1.0)   # s: first and longest pause before a failed store write is tried again
 
 
@@ -134,7 +136,8 @@ class Recorder:
         self._closed = False
         self._lock = threading.Lock()                # guards the counters and the spool's published end
         self._cond = threading.Condition(self._lock)
-        self._synced_end = 0                         # bytes of the spool written and fsync'd
+        self._synced_end = 0                         # bytes of the spool written (the drainer reads up to it)
+        self._last_sync = 0.0
         self._spool_done = False                     # the spooler has written its last record
         self._drained = threading.Event()            # the close is in the store; the spool is gone
         self._pending: list[tuple[int, bytes]] = []  # non-chunk records a failed spool write kept back
@@ -305,6 +308,10 @@ class Recorder:
                 else:
                     records.append((sp.CLOSE, sp.json_payload(it[1])))
             self._spool_write(records)
+        try:
+            self._writer.sync()
+        except sp.SpoolError as exc:
+            log.error("recorder %s: %s", self.session_id, exc)
         if self._pending:
             self._write_past_spool()
         self._writer.close()
@@ -313,13 +320,19 @@ class Recorder:
             self._cond.notify_all()
 
     def _spool_write(self, records: list[tuple[int, bytes]]) -> None:
-        """Append and fsync one batch; on failure keep the small records and turn the chunks into a gap."""
+        """Append one batch (and fsync); on failure keep the small records and turn the chunks into a gap."""
         records = self._pending + records
         self._pending = []
         n_chunks = sum(1 for k, _ in records if k == sp.CHUNK)
         try:
             self._writer.append(records)
-            self._writer.sync()
+            # fsync once the queue is idle, or every _SYNC_SECONDS while it is not: a killed process loses
+            # nothing written (the OS has it); fsync is for a power cut, and a slow one must not hold back
+            # the next write
+            t = time.monotonic()
+            if self._q.empty() or t - self._last_sync >= _SYNC_SECONDS:
+                self._writer.sync()
+                self._last_sync = t
         except sp.SpoolError as exc:
             lost = [sp.Record(0, k, p, 0, 0).chunk()[1] for k, p in records if k == sp.CHUNK]
             keep = [(k, p) for k, p in records if k != sp.CHUNK]

@@ -75,3 +75,39 @@ def store(backend):
     st = SessionStore.from_url(*backend)
     yield st
     st.close()
+
+
+@pytest.fixture
+def fresh_pg_database():
+    """The URL of a new, empty PostgreSQL database ``armlab_<random>`` (dropped afterwards, even if a
+    test dropped and recreated it meanwhile). Never the shared ``test`` database."""
+    require_pg()
+    name = f"armlab_drop_{uuid.uuid4().hex[:10]}"
+    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.exec_driver_sql(f'CREATE DATABASE "{name}"')
+    try:
+        yield sa.make_url(PG_URL).set(database=name).render_as_string(hide_password=False)
+    finally:
+        with admin.connect() as c:
+            c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+        admin.dispose()
+
+
+def drop_database(url: str) -> None:
+    """``DROP DATABASE … WITH (FORCE)`` (its connections are cut) of a database a fixture made."""
+    name = sa.make_url(url).database
+    assert name.startswith("armlab_drop_"), name
+    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.exec_driver_sql(f'DROP DATABASE "{name}" WITH (FORCE)')
+    admin.dispose()
+
+
+def create_database(url: str) -> None:
+    name = sa.make_url(url).database
+    assert name.startswith("armlab_drop_"), name
+    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.exec_driver_sql(f'CREATE DATABASE "{name}"')
+    admin.dispose()

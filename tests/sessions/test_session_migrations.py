@@ -5,7 +5,6 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-import uuid
 from pathlib import Path
 
 import numpy as np
@@ -17,25 +16,8 @@ from sessions import migrations
 from sessions.store import SessionStore
 from sessions.tables import metadata
 from sessiondata import live_meta, ticks, write_session
-from conftest import PG_URL, require_pg
 
 HERE = Path(__file__).parent
-
-
-@pytest.fixture
-def fresh_pg_database():
-    """The URL of a new, empty PostgreSQL database ``armlab_mig_<random>`` (dropped afterwards)."""
-    require_pg()
-    name = f"armlab_mig_{uuid.uuid4().hex[:10]}"
-    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.exec_driver_sql(f'CREATE DATABASE "{name}"')
-    try:
-        yield sa.make_url(PG_URL).set(database=name).render_as_string(hide_password=False)
-    finally:
-        with admin.connect() as c:
-            c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
-        admin.dispose()
 
 
 def test_a_fresh_database_gets_the_newest_revision(backend):
