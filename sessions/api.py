@@ -22,7 +22,7 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 from plant.errors import InputError, MeasurementError, RigError
 from sessions import export as exporter
 from sessions.importer import import_measurement
-from sessions.store import SessionNotFound, SessionStore
+from sessions.store import SessionNotFound, SessionStore, StoreUnavailable
 
 log = logging.getLogger(__name__)
 
@@ -157,6 +157,8 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
             return JSONResponse({"detail": input_error_detail(exc, "rig")}, status_code=422)
         except InputError as exc:
             return JSONResponse({"detail": input_error_detail(exc, "measurement")}, status_code=422)
+        except StoreUnavailable:
+            raise                  # 503 with the reason (the app's handler)
         except sa.exc.SQLAlchemyError:
             log.exception("import of %s: the store failed", csv_source)
             raise HTTPException(503, "the session store failed; nothing was imported (try again)") from None

@@ -44,7 +44,7 @@ from typing import Any
 
 import numpy as np
 
-from sessions import chunks as codec
+from sessions.chunks import CODECS, DEFAULT_CODEC
 from sessions import spool as sp
 from sessions.store import SessionNotFound, SessionStore, SpoolRewind, StoreUnavailable
 from sessions.tables import iso, now
@@ -104,15 +104,15 @@ class Recorder:
 
     def __init__(self, store: SessionStore, session_id: str, channels: list[str], chunk_seconds: float = 0.1,
                  rate_hz: float = 1000.0, max_queue_chunks: int | None = None, flush_seconds: float = 0.25,
-                 codec: str = codec.DEFAULT_CODEC, spool_dir: Path | str | None = None,
+                 codec: str = DEFAULT_CODEC, spool_dir: Path | str | None = None,
                  meta: dict[str, Any] | None = None):
         channels = [str(c) for c in channels]
         if not channels or channels[0] != "t":
             raise ValueError(f"channels must start with 't' (time, s), got {channels[:3]}")
         if not (math.isfinite(rate_hz) and rate_hz > 0 and math.isfinite(chunk_seconds) and chunk_seconds > 0):
             raise ValueError(f"rate_hz = {rate_hz!r}, chunk_seconds = {chunk_seconds!r}: must be > 0")
-        if codec not in globals()["codec"].CODECS:
-            raise ValueError(f"codec = {codec!r}: must be one of {', '.join(globals()['codec'].CODECS)}")
+        if codec not in CODECS:
+            raise ValueError(f"codec = {codec!r}: must be one of {', '.join(CODECS)}")
         self.store, self.session_id, self.channels = store, session_id, channels
         self.rate_hz, self.codec, self.flush_seconds = float(rate_hz), codec, float(flush_seconds)
         folder = spool_dir if spool_dir is not None else getattr(store, "spool_dir", None)
@@ -422,6 +422,8 @@ class Recorder:
             except Exception as exc:   # busy (a held lock), a timeout …: the records wait in the spool
                 with self._lock:
                     self._errors += 1
+                if getattr(self.store, "closed", False):
+                    break
                 log.warning("recorder %s: store write failed (%s: %s); retrying in %.2f s", self.session_id,
                             type(exc).__name__, str(exc).splitlines()[0] if str(exc) else "", pause)
                 time.sleep(pause)      # a back-off between attempts at a database, not a wait for a thread

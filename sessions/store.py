@@ -153,9 +153,12 @@ class SessionStore:
             self.migrate()
         except sa.exc.DBAPIError as exc:
             reason = unavailable_reason(exc)
-            if reason is None or not allow_unavailable:
+            if reason is None:
                 engine.dispose()
-                raise StoreUnavailable(reason or f"{type(exc.orig).__name__}: {exc.orig}") from exc
+                raise
+            if not allow_unavailable:
+                engine.dispose()
+                raise StoreUnavailable(reason) from exc
             self._set_down(reason)
 
     # ------------------------------------------------------------------ opening
@@ -275,6 +278,8 @@ class SessionStore:
             raise StoreUnavailable(reason) from exc
 
     def _check(self) -> None:
+        if self._closed.is_set():
+            raise StoreUnavailable("the store is closed")
         if not self._ok:
             raise StoreUnavailable(self._reason or "unavailable")
 

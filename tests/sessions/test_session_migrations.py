@@ -15,7 +15,7 @@ from drivers import telemetry
 from sessions import migrations
 from sessions.store import SessionStore
 from sessions.tables import metadata
-from sessiondata import live_meta, ticks, write_session
+from sessiondata import ticks, write_session
 
 HERE = Path(__file__).parent
 

@@ -3,16 +3,13 @@
 from __future__ import annotations
 
 import os
-import sqlite3
 import struct
-import threading
 import time
 import uuid
 import zlib
 
 import numpy as np
 import pytest
-import sqlalchemy as sa
 
 from drivers import telemetry
 from sessions import spool as sp
