@@ -93,21 +93,3 @@ def fresh_pg_database():
             c.exec_driver_sql(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
         admin.dispose()
 
-
-def drop_database(url: str) -> None:
-    """``DROP DATABASE … WITH (FORCE)`` (its connections are cut) of a database a fixture made."""
-    name = sa.make_url(url).database
-    assert name.startswith("armlab_drop_"), name
-    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.exec_driver_sql(f'DROP DATABASE "{name}" WITH (FORCE)')
-    admin.dispose()
-
-
-def create_database(url: str) -> None:
-    name = sa.make_url(url).database
-    assert name.startswith("armlab_drop_"), name
-    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
-    with admin.connect() as c:
-        c.exec_driver_sql(f'CREATE DATABASE "{name}"')
-    admin.dispose()

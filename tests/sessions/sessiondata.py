@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sqlite3
 from functools import lru_cache
 
@@ -14,6 +15,7 @@ from plant.rig import dumps_rig, load_rig, rig_digest
 from plant.simulate import simulate
 from sessions.store import SessionStore
 
+PG_URL = os.environ.get("ARMLAB_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 ARM = load_rig("flexarm-default")
 SCARA = load_rig("chula2-default")
 
@@ -100,3 +102,22 @@ class HeldLock:
             self.tx.rollback()
             self.conn.close()
             self.eng.dispose()
+
+
+def drop_database(url: str) -> None:
+    """``DROP DATABASE … WITH (FORCE)`` (its connections are cut) of a database a fixture made."""
+    name = sa.make_url(url).database
+    assert name.startswith("armlab_drop_"), name
+    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.exec_driver_sql(f'DROP DATABASE "{name}" WITH (FORCE)')
+    admin.dispose()
+
+
+def create_database(url: str) -> None:
+    name = sa.make_url(url).database
+    assert name.startswith("armlab_drop_"), name
+    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.exec_driver_sql(f'CREATE DATABASE "{name}"')
+    admin.dispose()

@@ -219,10 +219,11 @@ def test_a_database_from_before_a_new_column_is_upgraded_and_still_downloads(bac
     st = SessionStore.from_url(*backend)
     X = ticks("flexible_arm", 0.5)
     sid = write_session(st, X)
-    with st.engine.begin() as c:                 # what an older armlab left: no column, so no list
+    with st.engine.begin() as c:                 # what an older armlab left: no column, so no list,
         c.exec_driver_sql("ALTER TABLE sessions DROP COLUMN nonfinite")
+        c.exec_driver_sql("DROP TABLE alembic_version")   # and no Alembic revision either
     st.close()
-    st = SessionStore.from_url(*backend)         # adds the column back, NULL for the old row
+    st = SessionStore.from_url(*backend)         # migrations add the column back, NULL for the old row
     try:
         assert st.get_session(sid)["nonfinite"] is None
         rec = parse_csv(download(st, sid, "csv").decode())

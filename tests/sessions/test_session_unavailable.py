@@ -19,8 +19,7 @@ import pytest
 from drivers import telemetry
 from sessions.recorder import Recorder
 from sessions.store import SessionStore, StoreUnavailable
-from sessiondata import live_meta, ticks
-from conftest import create_database, drop_database
+from sessiondata import create_database, drop_database, live_meta, ticks
 
 pytestmark = pytest.mark.postgres
 
