@@ -23,7 +23,7 @@ from fastapi.responses import JSONResponse, Response, StreamingResponse
 from plant.errors import InputError, MeasurementError, RigError
 from sessions import export as exporter
 from sessions.importer import import_measurement
-from sessions.store import SessionNotFound, SessionStore
+from sessions.store import SessionNotFound, SessionStore, StoreUnavailable
 
 log = logging.getLogger(__name__)
 
@@ -113,7 +113,9 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         the importing user (a string, or its ``name`` or ``role``)
     max_upload_bytes : larger uploads are refused with 413
     """
-    router = APIRouter(prefix="/api/sessions", tags=["sessions"])
+    # 503: the store is not open, or unreachable (sessions.store.StoreUnavailable, mapped by the app)
+    router = APIRouter(prefix="/api/sessions", tags=["sessions"],
+                       responses={503: {"description": "the session store is unavailable; `detail` says why"}})
     # plain Depends defaults: the dependencies are local to this factory, so a
     # string annotation (from __future__) naming them could not be resolved
     viewer, operator = Depends(require_viewer), Depends(require_operator)
@@ -224,6 +226,8 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
             return JSONResponse({"detail": input_error_detail(exc, "rig")}, status_code=422)
         except InputError as exc:
             return JSONResponse({"detail": input_error_detail(exc, "measurement")}, status_code=422)
+        except StoreUnavailable:
+            raise                  # 503 with the reason (the app's handler)
         except sa.exc.SQLAlchemyError:
             log.exception("import of %s: the store failed", csv_source)
             raise HTTPException(503, "the session store failed; nothing was imported (try again)") from None

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import os
+import sqlite3
 from functools import lru_cache
 
 import numpy as np
+import sqlalchemy as sa
 
 from drivers import telemetry
 from plant.excitation import excitation
@@ -12,6 +15,7 @@ from plant.rig import dumps_rig, load_rig, rig_digest
 from plant.simulate import simulate
 from sessions.store import SessionStore
 
+PG_URL = os.environ.get("ARMLAB_TEST_DATABASE_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 ARM = load_rig("flexarm-default")
 SCARA = load_rig("chula2-default")
 
@@ -67,3 +71,53 @@ def write_session(store: SessionStore, X: np.ndarray, rig=ARM, chunk_rows: int =
                             for k, i in enumerate(range(0, len(X), chunk_rows))])
     store.close_session(sid, "stopped")
     return sid
+
+
+class HeldLock:
+    """A real write lock on a store's database, held by another connection until released.
+
+    ``url`` None: the SQLite file ``sqlite_path`` (``BEGIN IMMEDIATE``: no other writer);
+    else PostgreSQL (``LOCK TABLE sessions, session_chunks IN EXCLUSIVE MODE``: readers only).
+    """
+
+    def __init__(self, url: str | None, sqlite_path=None):
+        self.url, self.sqlite_path = url, sqlite_path
+
+    def __enter__(self):
+        if not self.url:
+            self.conn = sqlite3.connect(str(self.sqlite_path), isolation_level=None, timeout=30)
+            self.conn.execute("BEGIN IMMEDIATE")
+        else:
+            self.eng = sa.create_engine(self.url)
+            self.conn = self.eng.connect()
+            self.tx = self.conn.begin()
+            self.conn.exec_driver_sql("LOCK TABLE sessions, session_chunks IN EXCLUSIVE MODE")
+        return self
+
+    def __exit__(self, *_):
+        if not self.url:
+            self.conn.execute("ROLLBACK")
+            self.conn.close()
+        else:
+            self.tx.rollback()
+            self.conn.close()
+            self.eng.dispose()
+
+
+def drop_database(url: str) -> None:
+    """``DROP DATABASE … WITH (FORCE)`` (its connections are cut) of a database a fixture made."""
+    name = sa.make_url(url).database
+    assert name.startswith("armlab_drop_"), name
+    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.exec_driver_sql(f'DROP DATABASE "{name}" WITH (FORCE)')
+    admin.dispose()
+
+
+def create_database(url: str) -> None:
+    name = sa.make_url(url).database
+    assert name.startswith("armlab_drop_"), name
+    admin = sa.create_engine(PG_URL, isolation_level="AUTOCOMMIT")
+    with admin.connect() as c:
+        c.exec_driver_sql(f'CREATE DATABASE "{name}"')
+    admin.dispose()
