@@ -2,11 +2,14 @@
 
 Lifespan, opened in this order and closed in the mirror order::
 
+    event-loop lag probe (server.lag; /api/status reports it)
     session store (mark sessions left open by a crash as 'crashed'); /api/sessions uses it
     experiment manager (a warm loop process; per-experiment tick consumers)
+    E-stop endpoint (its own thread and port: server.routes.estop.EstopServer)
     3D view (viser on loopback, its publisher thread; a tick consumer per experiment)
     ── serving ──
     3D view: publisher and viser stopped
+    E-stop endpoint: closed
     experiment manager: every running experiment stopped ('stopped'), loops joined
     session store: recordings flushed and closed, store closed
 
@@ -110,14 +113,18 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         from server.process import warm_controllers
         from server.stream import TelemetryHub
 
-        asyncio.get_running_loop().run_in_executor(None, warm_controllers)   # the first start is quicker
+        from server.lag import LoopLagProbe
+
+        loop = asyncio.get_running_loop()
+        app.state.lag = LoopLagProbe().start(loop)
+        loop.run_in_executor(None, warm_controllers)   # the first start is quicker
 
         store = recordings = None
         if sessions_available():
             from sessions.store import SessionStore
 
-            store = SessionStore.from_url(settings.database_url, settings.data_dir)
-            crashed = store.mark_unfinished_crashed()
+            store = await asyncio.to_thread(SessionStore.from_url, settings.database_url, settings.data_dir)
+            crashed = await asyncio.to_thread(store.mark_unfinished_crashed)
             if crashed:
                 log.warning("%d session(s) left open by a previous run marked 'crashed'", len(crashed))
             if settings.record_sessions:
@@ -135,8 +142,14 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
 
         factories = [hub] + ([recordings] if recordings is not None else []) + [monitor_factory]
         app.state.analysis_jobs = AnalysisJobs(lambda: app.state.store) if store is not None else None
-        manager = ExperimentManager(settings, load_rigs(settings), ctl, factories, warm=warm_loop)
+        manager = ExperimentManager(settings, await asyncio.to_thread(load_rigs, settings), ctl, factories,
+                                    warm=warm_loop)
         app.state.manager = manager
+        from server.routes.estop import EstopServer
+
+        estop_server = EstopServer(manager, app.state.tokens, loop, settings.host, settings.estop_port,
+                                   web_port=settings.port, origins=settings.estop_origins).start()
+        app.state.estop_server = estop_server
         from server.view3d import open_view3d   # the 3D view (viser on loopback; /viser/ relays to it)
 
         view3d = await asyncio.to_thread(open_view3d, settings, {n: r for n, (r, _) in manager.rigs.items()})
@@ -149,7 +162,10 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
             if view3d is not None:
                 app.state.view3d = None
                 await asyncio.to_thread(view3d.close)
+            app.state.estop_server = None
+            await asyncio.to_thread(estop_server.close)
             await manager.close()
+            app.state.lag.stop()
             if app.state.analysis_jobs is not None:
                 app.state.analysis_jobs.close()
             if recordings is not None:
@@ -196,6 +212,8 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         app.include_router(r)
     app.state.store = None
     app.state.view3d = None
+    app.state.lag = None
+    app.state.estop_server = None
     app.state.analysis_jobs = None
     app.state.programmes = {}
     if sessions_available() and importlib.util.find_spec("sessions.api") is not None:

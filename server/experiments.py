@@ -6,12 +6,34 @@ anything starts (rig, driver and its options, controller and gains: a bad
 value is a 422 and no process is touched), then hands a :class:`LoopSpec` to a
 warm loop process and follows it through its event pipe.
 
-Per experiment, a pump task reads the tick ring every ``stream.interval_ms``
-and feeds the experiment's *tick consumers* (the WebSocket hub, the session
-recorder, the 3D view …): objects with ``on_rows(rows, first_seq, dropped)``,
-``on_event(t, kind, payload)`` and ``on_end(reason, detail)``. Factories in
-``ExperimentManager.consumer_factories`` are called for each new experiment;
-that is the seam where sessions and the 3D view plug in.
+Per experiment, the *tick consumers* (the WebSocket hub, the session
+recorder, the model monitor, the 3D view …) read the tick ring: objects with
+``on_rows(rows, first_seq, dropped)``, ``on_event(t, kind, payload)`` and
+``on_end(reason, detail)``. Factories in ``ExperimentManager.consumer_factories``
+are called (in a worker thread: a recorder opens its session in the database)
+for each new experiment; that is the seam where sessions and the 3D view plug in.
+
+Two ways to be fed:
+
+* a consumer with ``threaded = True`` (the recorder, the model monitor) gets a
+  thread of its own with its own :class:`server.ring.RingReader`
+  (:class:`RingDrain`): what it does never delays the event loop, and a stalled
+  event loop or a slow viewer never delays it (the ring holds
+  ``loop.ring_seconds`` of ticks for it). Its ``on_rows``, the final
+  ``stopped`` event and ``on_end`` all come from that thread; other events
+  (setpoint, gains) come from the event loop, so its ``on_event`` must be
+  thread-safe;
+* any other consumer (the WebSocket hub, whose queues belong to the event
+  loop) is fed by a pump task on the event loop every ``stream.interval_ms``.
+
+Nothing CPU-bound or blocking runs on the event loop: validation, controller
+design, rig-version files, the loop process hand-over and the consumers'
+set-up go to worker threads (``asyncio.to_thread``).
+
+The E-stop (:meth:`ExperimentManager.estop_now`) sets the flag in every running
+experiment's ring synchronously, from whichever thread asks (the dedicated
+E-stop server's, or a route before its first ``await``); the latch and the
+bookkeeping follow on the event loop.
 """
 
 from __future__ import annotations
@@ -19,6 +41,7 @@ from __future__ import annotations
 import asyncio
 import logging
 import math
+import threading
 import uuid
 from datetime import datetime, timezone
 from typing import Any, Callable
@@ -107,6 +130,7 @@ class Experiment:
         self.events: list[dict[str, Any]] = []
         self.session_id: str | None = None
         self.consumers: list[Any] = []
+        self.drains: list[RingDrain] = []
         self.ring: rb.TickRing | None = None
         self.proc: LoopProcess | None = None
         self.channels = telemetry.names(rig.kind)
@@ -175,6 +199,8 @@ class ExperimentManager:
         self._pool = LoopPool(warm=warm)
         self._closing = False
         self._tasks: set[asyncio.Task] = set()   # keep references: the loop holds tasks only weakly
+        self._estop_requested = False   # set by estop_now (any thread), cleared by reset_estop
+        self.estop_requests = 0
 
     def _spawn(self, coro) -> None:
         task = asyncio.get_running_loop().create_task(coro)
@@ -215,7 +241,7 @@ class ExperimentManager:
     async def start(self, body: dict[str, Any], user: str) -> Experiment:
         if self.estop["latched"]:
             raise Conflict("the E-stop is latched: reset it (POST /api/estop/reset) before starting")
-        rig, source = self.rig(body["rig"])
+        rig, source = await asyncio.to_thread(self.rig, body["rig"])   # reads rig-version files
         if rig.kind == "flexible_arm" and len(rig.gauges.positions) != 3:
             raise InputError(f"rig = {body['rig']!r}: has {len(rig.gauges.positions)} strain gauges; "
                              "the telemetry layout carries exactly 3")
@@ -236,19 +262,21 @@ class ExperimentManager:
         if any(e.rig_name == body["rig"] for e in running):
             raise Conflict(f"rig {body['rig']!r} is already running an experiment")
 
+        if self.estop["latched"] or self._estop_requested:   # an E-stop came in while the request was checked
+            raise Conflict("the E-stop is latched: reset it (POST /api/estop/reset) before starting")
+
         exp = Experiment(uuid.uuid4().hex[:12], body["rig"], rig, source, body["driver"],
                          opts.model_dump(mode="json"), body["controller"], ctl, user)
         n_cols = len(exp.channels)
-        exp.ring = rb.TickRing.create(n_cols, max(1024, int(self.settings.loop.ring_seconds * exp.rate_hz)))
+        exp.ring = await asyncio.to_thread(rb.TickRing.create, n_cols,
+                                           max(1024, int(self.settings.loop.ring_seconds * exp.rate_hz)))
         loop = asyncio.get_running_loop()
         exp._started = loop.create_future()
         self.experiments[exp.id] = exp
+        if self._estop_requested:   # estop_now() ran in its thread before it could see this ring
+            exp.ring.request_estop()
         try:
-            exp.proc = await asyncio.to_thread(self._pool.take)
-            from plant.rig import dumps_rig
-
-            exp.proc.send(LoopSpec(exp.id, dumps_rig(rig), exp.driver, exp.driver_options, ctl, exp.ring.name,
-                                   self.settings.loop))
+            exp.proc = await asyncio.to_thread(self._hand_over, exp, rig, ctl)
         except Exception as exc:
             exp._attached.set()
             self._discard(exp)
@@ -264,6 +292,29 @@ class ExperimentManager:
         except DeviceError:
             exp._attached.set()
             raise
+        consumers = await asyncio.to_thread(self._make_consumers, exp)
+        exp.consumers.extend(consumers)
+        for c in consumers:
+            if getattr(c, "threaded", False):
+                drain = RingDrain(exp, c, self._drain_warning)
+                exp.drains.append(drain)
+                drain.start()
+        exp._pump = asyncio.create_task(self._pump_ticks(exp), name=f"pump-{exp.id}")
+        exp._attached.set()
+        return exp
+
+    def _hand_over(self, exp: Experiment, rig: Rig, ctl: Any) -> LoopProcess:
+        """Take a warm loop process and send it the spec (pickling the controller: a worker thread's job)."""
+        from plant.rig import dumps_rig
+
+        proc = self._pool.take()
+        proc.send(LoopSpec(exp.id, dumps_rig(rig), exp.driver, exp.driver_options, ctl, exp.ring.name,
+                           self.settings.loop))
+        return proc
+
+    def _make_consumers(self, exp: Experiment) -> list[Any]:
+        """Call every consumer factory (in a worker thread: a recorder opens its session in the database)."""
+        out = []
         for factory in self.consumer_factories:
             try:
                 c = factory(exp)
@@ -273,10 +324,12 @@ class ExperimentManager:
                                     f"{type(exc).__name__}: {exc} (e.g. this experiment is not recorded)")
                 continue
             if c is not None:
-                exp.consumers.append(c)
-        exp._pump = asyncio.create_task(self._pump_ticks(exp), name=f"pump-{exp.id}")
-        exp._attached.set()
-        return exp
+                out.append(c)
+        return out
+
+    @staticmethod
+    def _drain_warning(exp: Experiment, consumer: Any, method: str, exc: Exception) -> None:
+        exp.warnings.append(f"{type(consumer).__name__}.{method} failed: {type(exc).__name__}: {exc}; removed")
 
     def _discard(self, exp: Experiment) -> None:
         self.experiments.pop(exp.id, None)
@@ -334,6 +387,7 @@ class ExperimentManager:
                 exp.consumers.remove(consumer)
 
     async def _pump_ticks(self, exp: Experiment) -> None:
+        """Feed the consumers that live on the event loop (the threaded ones have their RingDrain)."""
         reader = exp.ring.reader(from_start=True)
         interval = self.settings.stream.interval_ms / 1000.0
         while True:
@@ -341,7 +395,8 @@ class ExperimentManager:
             rows, first, dropped = reader.read()
             if len(rows) or dropped:
                 for c in list(exp.consumers):
-                    self._call(exp, c, "on_rows", rows, first, dropped)
+                    if not getattr(c, "threaded", False):
+                        self._call(exp, c, "on_rows", rows, first, dropped)
             if ended:
                 return
             await asyncio.sleep(interval)
@@ -372,11 +427,17 @@ class ExperimentManager:
         log.info("experiment %s ended: %s %s", exp.id, exp.end_reason, detail)
 
     async def _end_consumers(self, exp: Experiment, t: float | None) -> None:
-        """Last rows, the stop event and the end to every consumer (once the pump exists)."""
+        """Last rows, the stop event and the end to every consumer (once the pump exists); the threaded
+        consumers get theirs from their own thread, which is joined before the ring goes."""
+        for d in exp.drains:
+            d.finish(t, exp.end_reason, exp.end_detail)
         await exp._pump
         for c in list(exp.consumers):
-            self._call(exp, c, "on_event", t, "stopped", {"reason": exp.end_reason, "detail": exp.end_detail})
-            self._call(exp, c, "on_end", exp.end_reason, exp.end_detail)
+            if not getattr(c, "threaded", False):
+                self._call(exp, c, "on_event", t, "stopped", {"reason": exp.end_reason, "detail": exp.end_detail})
+                self._call(exp, c, "on_end", exp.end_reason, exp.end_detail)
+        for d in exp.drains:
+            await asyncio.to_thread(d.join)
 
     async def wait_ended(self, exp: Experiment, timeout: float = 5.0) -> bool:
         try:
@@ -440,7 +501,32 @@ class ExperimentManager:
         exp.controller = new
         return out
 
+    def estop_now(self, by: str) -> dict[str, Any]:
+        """Set the E-stop flag in every running experiment's ring, now, from any thread.
+
+        Needs neither the event loop nor the command pipes: each loop reads its
+        flag at the start of its next cycle and writes zero torque. Then latch
+        with :meth:`trigger_estop` on the event loop (which also sends a
+        ``Stop`` through the pipe, in case a loop never reads its ring again).
+        Returns ``{"flagged": [ids], "seq": {id: the ring's write_seq when flagged}}``.
+        """
+        self._estop_requested = True     # first: a start() that registers its ring after this sees it
+        flagged, seqs = [], {}
+        for exp in list(self.experiments.values()):
+            ring = exp.ring
+            if not exp.running or ring is None:
+                continue
+            try:
+                seqs[exp.id] = ring.request_estop()
+                flagged.append(exp.id)
+            except (TypeError, ValueError):   # the ring was closed meanwhile: that experiment has ended
+                pass
+        self.estop_requests += 1
+        return {"flagged": flagged, "seq": seqs, "by": by}
+
     async def trigger_estop(self, by: str) -> dict[str, Any]:
+        """Flag every ring (:meth:`estop_now`, before any await), latch, then wait for the loops to stop."""
+        self.estop_now(by)
         running = self.running()
         if not self.estop["latched"]:
             self.estop.update(latched=True, since=_now(), by=by, stopped=[e.id for e in running])
@@ -450,6 +536,7 @@ class ExperimentManager:
         return dict(self.estop)
 
     def reset_estop(self) -> dict[str, Any]:
+        self._estop_requested = False
         self.estop.update(latched=False, since=None, by=None, stopped=[])
         return dict(self.estop)
 
@@ -458,3 +545,51 @@ class ExperimentManager:
         self._closing = True
         await asyncio.gather(*(self.stop(e, "stopped", "server shutting down") for e in self.running()))
         await asyncio.to_thread(self._pool.close)
+
+
+class RingDrain(threading.Thread):
+    """Feeds one ``threaded`` tick consumer from its own :class:`server.ring.RingReader`, on its own thread.
+
+    Reads the ring every ``interval`` s (the consumer's ``drain_interval_s``,
+    default 50 ms) whatever the event loop is doing; :meth:`finish` (from the
+    event loop, once the loop process has stopped) makes it read the last
+    rows, then deliver the ``stopped`` event and ``on_end`` from this thread.
+    A consumer that raises is logged, named in the experiment's warnings and
+    fed no more.
+    """
+
+    def __init__(self, exp: Experiment, consumer: Any, on_error: Callable[..., None]):
+        super().__init__(name=f"drain-{type(consumer).__name__}-{exp.id[:8]}", daemon=True)
+        self.exp, self.consumer, self.on_error = exp, consumer, on_error
+        self.reader = exp.ring.reader(from_start=True)
+        self.interval = float(getattr(consumer, "drain_interval_s", 0.05))
+        self._end = threading.Event()
+        self._end_args: tuple = (None, "stopped", "")
+        self.failed = False
+
+    def finish(self, t: float | None, reason: str | None, detail: str) -> None:
+        self._end_args = (t, reason, detail)
+        self._end.set()
+
+    def _call(self, method: str, *args: Any) -> None:
+        if self.failed:
+            return
+        try:
+            getattr(self.consumer, method)(*args)
+        except Exception as exc:
+            self.failed = True
+            log.exception("experiment %s: tick consumer %r.%s failed; removed", self.exp.id, self.consumer, method)
+            self.on_error(self.exp, self.consumer, method, exc)
+
+    def run(self) -> None:
+        while True:
+            ending = self._end.is_set()
+            rows, first, dropped = self.reader.read()
+            if len(rows) or dropped:
+                self._call("on_rows", rows, first, dropped)
+            if ending:
+                break
+            self._end.wait(self.interval)
+        t, reason, detail = self._end_args
+        self._call("on_event", t, "stopped", {"reason": reason, "detail": detail})
+        self._call("on_end", reason, detail)

@@ -16,6 +16,11 @@ the next deadline is an *overrun*; one that ends more than a whole period
 late re-anchors the schedule instead of bursting to catch up (the plant's time
 is counted in cycles, so nothing is lost but wall-clock phase).
 
+The E-stop does not queue behind commands: the runner reads a flag (the
+ring's ``I_ESTOP`` word in shared memory, :meth:`server.ring.TickRing.request_estop`)
+at the start of every cycle, and the first cycle that sees it set writes zero
+and stops with reason ``estop``.
+
 Interlocks, each ending the experiment with a reason (``STOP_REASONS``):
 ``driver-timeout`` after ``watchdog_cycles`` cycles in a row without fresh
 data; ``limit`` when a joint leaves its soft limits by more than
@@ -144,13 +149,17 @@ class LoopRunner:
     watchdog_cycles : consecutive cycles without fresh data before ``driver-timeout``
     limit_margin : rad or m beyond the soft limits before the ``limit`` stop
     notify : ``notify(kind, payload)`` for applied commands and the stop (off the hot path)
+    estop : (1,) int array read every cycle, nonzero = E-stop (default: the ring's ``estop_flag``
+        if it has one, else none)
     """
 
     def __init__(self, driver: Driver, controller: Any, period: float, clock: Any, *, rig: Rig,
                  ring: Any = None, setpoint: np.ndarray | None = None, watchdog_cycles: int = 3,
-                 limit_margin: float = 0.01, notify: Callable[[str, dict], None] | None = None):
+                 limit_margin: float = 0.01, notify: Callable[[str, dict], None] | None = None,
+                 estop: np.ndarray | None = None):
         self.driver, self.controller, self.period, self.clock, self.rig = driver, controller, period, clock, rig
         self.ring = ring
+        self._estop = estop if estop is not None else getattr(ring, "estop_flag", None)
         self.watchdog_cycles = max(1, int(watchdog_cycles))
         self.notify = notify or (lambda kind, payload: None)
         self.kind = rig.kind
@@ -247,6 +256,8 @@ class LoopRunner:
         lateness = start - self.deadline
         period = start - self._last_start if self.cycles else self.period
         self._last_start = start
+        if self._estop is not None and self._estop[0] and self._stop is None:
+            self._stop = ("estop", "E-stop flag set in shared memory")
         while self._inbox:
             self._apply(self._inbox.popleft(), t)
 

@@ -36,6 +36,11 @@ CONSECUTIVE = 3
 
 
 class ModelMonitor:
+    # fed on its own thread (server.experiments.RingDrain): the first _setup (filter design, kernels)
+    # takes seconds and the per-batch filter is CPU work, neither belongs on the event loop
+    threaded = True
+    drain_interval_s = 0.1
+
     def __init__(self, exp: Any):
         from drivers import telemetry
 

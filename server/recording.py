@@ -5,6 +5,15 @@ options, controller and gains, user, software version), feeds every tick to a
 ``sessions.recorder.Recorder`` (whose ``append`` never blocks), logs setpoint
 and gains changes as timed events and closes the session with the end reason.
 Closing waits for the writer thread, so it runs off the event loop.
+
+The recording is a ``threaded`` consumer: it drains the tick ring on its own
+thread (:class:`server.experiments.RingDrain`, its own ring reader), so a
+stalled event loop or a slow viewer costs it nothing as long as the ring
+(``loop.ring_seconds``) holds the stall. ``Recorder.append`` is only ever
+called from that thread; ``Recorder.event`` (setpoint and gains changes, from
+the event loop) is thread-safe. Ticks that the ring overwrote before this
+thread read them show up as a jump in the cycle column, which the recorder
+stores as a gap with reason ``source``.
 """
 
 from __future__ import annotations
@@ -51,7 +60,10 @@ class Recordings:
 
 
 class SessionRecording:
-    """Tick consumer: one experiment → one recorded session."""
+    """Tick consumer: one experiment → one recorded session (fed on its own thread)."""
+
+    threaded = True          # server.experiments.RingDrain feeds it, not the event loop
+    drain_interval_s = 0.05
 
     def __init__(self, owner: Recordings, exp: Any):
         from sessions.recorder import Recorder

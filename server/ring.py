@@ -3,8 +3,8 @@ web process (any number of readers, each at its own pace).
 
 Layout of the segment (all 8-byte words)::
 
-    ints   (16 × int64)    magic, capacity, n_cols, write_seq, loop counters …
-    floats (16 × float64)  t0 (loop clock), nominal period …
+    ints   (16 × int64)    magic, capacity, n_cols, write_seq, loop counters …, E-stop flag
+    floats (16 × float64)  t0 (loop clock), nominal period …, when the E-stop flag was set
     rows   (capacity × n_cols float64)  tick rows, columns as drivers.telemetry
 
 The writer stores row ``seq`` at ``seq % capacity`` and only then publishes
@@ -15,6 +15,13 @@ dropped, so a reader never returns a torn row. A reader that falls more than
 ``capacity`` rows behind loses the oldest rows, never slows the writer, and is
 told how many it lost.
 
+The E-stop flag (``I_ESTOP``) goes the other way: any thread of the web
+process sets it (:meth:`TickRing.request_estop`) without a pipe or the event
+loop in between, and the loop reads it at the start of every cycle: the first
+cycle that starts after it was set writes zero torque and ends the run with
+reason ``estop``. The flag is only ever set, never cleared (a ring serves one
+experiment).
+
 On x86-64 (total store order) a reader that sees ``write_seq`` also sees the
 row stores made before it, so a published row is complete; on weakly ordered
 CPUs that is not guaranteed by numpy's plain stores, which is one more reason
@@ -23,6 +30,7 @@ the default ring (32 s at 1 kHz) is far larger than any reader's lag.
 
 from __future__ import annotations
 
+import time
 from multiprocessing import shared_memory
 
 import numpy as np
@@ -34,9 +42,9 @@ N_INTS, N_FLOATS = 16, 16
 I_MAGIC, I_CAPACITY, I_NCOLS, I_WRITE_SEQ = 0, 1, 2, 3
 I_CYCLES, I_OVERRUNS, I_STATE, I_REASON = 4, 5, 6, 7
 I_POLICY, I_PRIORITY, I_STALE, I_PID = 8, 9, 10, 11
-I_LATE_1MS, I_HEARTBEAT = 12, 13
+I_LATE_1MS, I_HEARTBEAT, I_ESTOP = 12, 13, 14
 # float slots
-F_T0, F_PERIOD, F_WORST_LATENESS = 0, 1, 2
+F_T0, F_PERIOD, F_WORST_LATENESS, F_ESTOP_AT = 0, 1, 2, 3   # F_ESTOP_AT: time.monotonic() of request_estop
 
 #: loop states in I_STATE
 STATES = ("starting", "running", "stopped", "failed")
@@ -85,6 +93,21 @@ class TickRing:
         seq = int(self.ints[I_WRITE_SEQ])
         self.rows[seq % self.capacity] = row
         self.ints[I_WRITE_SEQ] = seq + 1
+
+    # ---- E-stop (set by the web process, read by the loop every cycle)
+    def request_estop(self) -> int:
+        """Set the E-stop flag; returns ``write_seq`` at that moment (the loop's next row or the one after
+        it is the zero-torque stop). Safe from any thread; idempotent (the first time is kept)."""
+        seq = int(self.ints[I_WRITE_SEQ])
+        if not self.ints[I_ESTOP]:
+            self.floats[F_ESTOP_AT] = time.monotonic()
+            self.ints[I_ESTOP] = 1
+        return seq
+
+    @property
+    def estop_flag(self) -> np.ndarray:
+        """(1,) int64 view of the flag, for the loop's per-cycle check (no allocation)."""
+        return self.ints[I_ESTOP:I_ESTOP + 1]
 
     @property
     def write_seq(self) -> int:

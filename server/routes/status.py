@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from armlab import __version__
 from server.auth import Viewer
@@ -14,17 +14,24 @@ router = APIRouter(tags=["status"])
 
 
 @router.get("/api/health", summary="liveness (no token needed)")
-def health() -> dict[str, Any]:
+async def health() -> dict[str, Any]:
+    # async: answered on the event loop without a worker-thread hop, so it measures the loop itself
     return {"status": "ok", "version": __version__}
 
 
 @router.get("/api/status", summary="E-stop, running experiments and their loop timing")
-def status(manager: Manager, _: Viewer) -> dict[str, Any]:
+def status(manager: Manager, request: Request, _: Viewer) -> dict[str, Any]:
     """Per running experiment, ``loop`` holds ``rate_hz`` (measured over the last
     ≤ 5 s), ``period_error_p99_us`` (|actual − nominal period|), ``overruns``
     (cycles whose work ended after the next deadline), ``cycles``,
     ``stale_cycles`` (no fresh driver data), the scheduling ``policy`` granted
-    and a ``warning`` when it is not real-time."""
+    and a ``warning`` when it is not real-time.
+
+    ``web`` is the web process's own health: ``loop_lag_p99_ms`` and
+    ``loop_lag_max_ms``, how late its event loop ran a repeating 10 ms timer
+    over the last ``loop_lag_window_s`` (server.lag). ``estop_endpoint`` is
+    the dedicated E-stop (``POST http://<this host>:<port><path>`` with the
+    operator token; it does not wait for the event loop)."""
     exps = []
     warnings: list[str] = []
     for e in manager.running():
@@ -35,5 +42,9 @@ def status(manager: Manager, _: Viewer) -> dict[str, Any]:
         exps.append({"id": e.id, "rig": e.rig_name, "kind": e.kind, "driver": e.driver,
                      "controller": e.controller_name, "state": e.state, "session_id": e.session_id,
                      "setpoint": e.setpoint, "loop": loop})
+    lag = getattr(request.app.state, "lag", None)
+    web = lag.stats() if lag is not None else {"loop_lag_p99_ms": None, "loop_lag_max_ms": None}
+    es = getattr(request.app.state, "estop_server", None)
     return {"version": __version__, "estop": manager.estop, "experiments": exps, "warnings": warnings,
-            "max_experiments": manager.settings.loop.max_experiments}
+            "max_experiments": manager.settings.loop.max_experiments, "web": web,
+            "estop_endpoint": es.info() if es is not None else None}
