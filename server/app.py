@@ -130,7 +130,7 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
             if settings.record_sessions:
                 from server.recording import Recordings
 
-                recordings = Recordings(store)
+                recordings = Recordings(store, buffer_seconds=settings.loop.ring_seconds)
         app.state.store = store
 
         def hub(exp: Any) -> TelemetryHub:

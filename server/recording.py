@@ -13,12 +13,16 @@ stalled event loop or a slow viewer costs it nothing as long as the ring
 called from that thread; ``Recorder.event`` (setpoint and gains changes, from
 the event loop) is thread-safe. Ticks that the ring overwrote before this
 thread read them show up as a jump in the cycle column, which the recorder
-stores as a gap with reason ``source``.
+stores as a gap with reason ``source``. The recorder may hold up to
+``loop.ring_seconds`` of chunks for its writer (``max_queue_chunks``), so
+storage that falls behind for that long (a loaded machine: the GIL and the
+disk shared with a busy web process) costs no sample either.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import threading
 from typing import Any
 
@@ -47,8 +51,9 @@ class Recordings:
     """The consumer factory: records each new experiment in ``store``; :meth:`join` waits
     for sessions still being closed (call it before closing the store)."""
 
-    def __init__(self, store: Any):
+    def __init__(self, store: Any, buffer_seconds: float = 32.0):
         self.store = store
+        self.buffer_seconds = float(buffer_seconds)
         self._closing: set[threading.Thread] = set()
 
     def __call__(self, exp: Any) -> "SessionRecording":
@@ -72,7 +77,12 @@ class SessionRecording:
         store = self.store = owner.store
         self.session_id = store.create_session(session_meta(exp))
         exp.session_id = self.session_id
-        self.recorder = Recorder(store, self.session_id, list(exp.channels), rate_hz=exp.rate_hz).start()
+        # chunks in flight to the writer: as many seconds as the ring holds, so storage that falls behind
+        # for as long as the ring would survive (a loaded machine, a stalled web process) loses nothing
+        chunk_s = 0.1
+        budget = max(8, int(math.ceil(owner.buffer_seconds / chunk_s)))
+        self.recorder = Recorder(store, self.session_id, list(exp.channels), chunk_seconds=chunk_s,
+                                 rate_hz=exp.rate_hz, max_queue_chunks=budget).start()
 
     def on_rows(self, rows: np.ndarray, first_seq: int, dropped: int) -> None:
         if len(rows):
