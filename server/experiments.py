@@ -89,6 +89,24 @@ def jsonable(o: Any) -> Any:
     return o
 
 
+def json_response(o: Any, status_code: int = 200) -> Any:
+    """``o`` as a rendered JSON response (non-finite floats → null), built in the calling thread.
+
+    A sync route runs in a worker thread, but FastAPI encodes the dict it returns
+    (``jsonable_encoder``, then ``json.dumps``) on the event loop: for a big
+    result (an analysis, its curves, thousands of samples) that is tens to
+    hundreds of milliseconds during which nothing else is served. Returning
+    this instead keeps the encoding in the worker thread; the route keeps its
+    return annotation for the OpenAPI schema.
+    """
+    import json
+
+    from fastapi.responses import Response
+
+    body = json.dumps(jsonable(o), separators=(",", ":"), allow_nan=False).encode()
+    return Response(body, status_code=status_code, media_type="application/json")
+
+
 def check_finite(o: Any, path: str) -> None:
     """Raise InputError naming the first NaN/inf (or non-number leaf) in a gains/weights tree."""
     if isinstance(o, dict):

@@ -61,13 +61,13 @@ async def run_programme(run: ProgrammeRun, manager: Any, jobs: Any) -> None:
         if jobs is not None and exp.session_id:
             for _ in range(100):   # the recording closes in its own thread
                 try:
-                    info = manager_store(manager, jobs).get_session(exp.session_id)
+                    info = await asyncio.to_thread(manager_store(manager, jobs).get_session, exp.session_id)
                     if info.get("end_reason"):
                         break
                 except Exception:
                     pass
                 await asyncio.sleep(0.05)
-            run.job_id = jobs.start(exp.session_id).id
+            run.job_id = (await asyncio.to_thread(jobs.start, exp.session_id)).id   # reads the store
             run.state = "analysing"
         else:
             run.state = "done"

@@ -113,8 +113,10 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
             parts.append(b[first::step][:, idx])
             seen += len(b)
         data = np.concatenate(parts) if parts else np.empty((0, len(idx)))
-        return {"id": info["id"], "step": step, "n": seen,
-                "columns": {c: data[:, j].tolist() for j, c in enumerate(want)}}
+        # a rendered response: FastAPI would encode a returned dict of up to 20,000 × channels floats on
+        # the event loop; this route runs in a worker thread, so the encoding happens there
+        return JSONResponse({"id": info["id"], "step": step, "n": seen,
+                             "columns": {c: data[:, j].tolist() for j, c in enumerate(want)}})
 
     @router.get("/{session_id}/download", summary="Download as CSV (spec format), Parquet, MAT or the rig TOML")
     def download(session_id: str, _: Any = viewer,

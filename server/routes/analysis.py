@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from plant.errors import InputError
 from server.auth import Operator, Viewer
+from server.experiments import json_response
 from server.routes.deps import ExperimentDep, Manager
 
 router = APIRouter(tags=["analysis"])
@@ -82,7 +83,7 @@ def start_analysis(session_id: str, request: Request, _: Viewer) -> dict[str, An
 
 @router.get("/api/analysis/{job_id}", summary="progress of an analysis job, then its result (spec §3)")
 def get_job(job_id: str, request: Request, _: Viewer) -> dict[str, Any]:
-    return _jobs(request).get(job_id).view()
+    return json_response(_jobs(request).get(job_id).view())   # a whole result: encoded in this thread
 
 
 @router.get("/api/analysis/{job_id}/series", summary="curves to plot: measured, nominal and final model, residuals")
@@ -96,7 +97,7 @@ def job_series(job_id: str, request: Request, _: Viewer, points: int = 3000) -> 
     out = res.series(max_points=max(200, min(points, 20000)))
     out["failures"] = {"baseline": res.failures(res.discovery.baseline), "final": res.failures(res.discovery.final)}
     out["ladder"] = job.result.get("ladder", []) if job.result else []
-    return out
+    return json_response(out)
 
 
 @router.post("/api/sessions/{session_id}/simulate", summary="the model with these effects: curves and error")
@@ -108,7 +109,7 @@ def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> 
         res = _jobs(request).result_for(session_id)
     effects = [Effect(e.effect, e.params) for e in body.effects]
     apply_effects(res.rig, effects)  # 422 naming the effect and parameter before anything runs
-    return simulate_choice(res, effects)
+    return json_response(simulate_choice(res, effects))
 
 
 @router.post("/api/sessions/{session_id}/ghost", summary="draw the model with these effects as the 3D view's ghost")
@@ -154,10 +155,12 @@ async def start_programme(body: ProgrammeIn, request: Request, manager: Manager,
     from analysis.guided import programme_for
     from server.programmes import ProgrammeRun, run_programme
 
-    rig, _src = manager.rig(body.rig)
-    prog = programme_for(rig, body.effect, body.programme)
-    if body.time_scale != 1.0:
-        prog = prog.scaled(body.time_scale)
+    def plan_programme():   # rig-version files and the programme's design: a worker thread's job
+        rig, _src = manager.rig(body.rig)
+        prog = programme_for(rig, body.effect, body.programme)
+        return prog.scaled(body.time_scale) if body.time_scale != 1.0 else prog
+
+    prog = await asyncio.to_thread(plan_programme)
     exp = await manager.start({"rig": body.rig, "driver": body.driver, "driver_options": body.driver_options,
                                "controller": body.controller or prog.controller}, who.role)
     run = ProgrammeRun(exp, prog)
@@ -194,6 +197,6 @@ def modeshapes(manager: Manager, _: Viewer, table: str | None = None, rig: str |
         raise InputError(f"rig = {rig!r}: mode shapes need a flexible_arm rig")
     names = [table] if table else all_tables()
     try:
-        return [{**compare(n, r), "curve": curve(n, r)} for n in names]
+        return json_response([{**compare(n, r), "curve": curve(n, r)} for n in names])
     except KeyError as exc:
         raise InputError(f"table = {table!r}: {exc.args[0]}") from None

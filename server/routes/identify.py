@@ -23,6 +23,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from plant.rig import dumps_rig, loads_rig
 from server.auth import Operator, Viewer
+from server.experiments import json_response
 
 router = APIRouter(tags=["identify"])
 
@@ -101,7 +102,7 @@ def identify_session(session_id: str, request: Request, _: Viewer,
     out = identify(rig, rec, method=body.method, hub=body.hub, structure=body.structure, max_modes=body.max_modes)
     out["session_id"] = session_id
     out["session_rig_digest"] = info.get("rig_digest")
-    return out
+    return json_response(out)   # encoded in this worker thread, not on the event loop
 
 
 @router.get("/api/identify/thesis-shapes", summary="Thesis mode-shape tables (25 trials) against a rig's model")
@@ -118,7 +119,7 @@ def thesis_shapes(request: Request, _: Viewer,
         r = known[rig][0]
         if r.kind != "flexible_arm":
             raise HTTPException(422, f"rig {rig!r} is a {r.kind}; mode shapes need a flexible_arm rig")
-    return jsonable(thesis_tables(r))
+    return json_response(jsonable(thesis_tables(r)))
 
 
 @router.get("/api/rig-versions/{name}", summary="Stored versions of a rig, newest first")
