@@ -58,10 +58,50 @@ function toast(msg) {
   toast._t = setTimeout(() => el.classList.remove('show'), 4000);
 }
 
+/**
+ * The dedicated E-stop endpoint, from GET /api/status's `estop_endpoint`: a thread of its own in the
+ * web process that sets the stop flag in the loop's shared memory without waiting for the event loop.
+ * Same host as this page, its own port. Null while unknown (then the E-stop goes to /api/estop).
+ */
+let estopUrl = null;
+let estopWarmedAt = 0;
+const ESTOP_WARM_MS = 30 * 60 * 1000;   // well inside the endpoint's preflight Max-Age (2 h)
+
+function learnEstopEndpoint(ep) {
+  if (!ep || !ep.port) { estopUrl = null; return; }
+  const url = `${location.protocol}//${location.hostname}:${ep.port}${ep.path || '/estop'}`;
+  if (url !== estopUrl) { estopUrl = url; estopWarmedAt = 0; }
+  if (Date.now() - estopWarmedAt > ESTOP_WARM_MS && api.token) {
+    // a GET with the token: its CORS preflight caches POST + Authorization, so the E-stop is one request
+    estopWarmedAt = Date.now();
+    fetch(estopUrl, { headers: api.headers() }).catch(() => { estopWarmedAt = 0; });
+  }
+}
+
+/**
+ * Fire the E-stop in one request: the dedicated endpoint, else (unreachable, unknown) POST /api/estop.
+ * @returns {Promise<{via: 'endpoint'|'api', latch?: any, flagged?: string[]}>}
+ */
+async function fireEstop() {
+  if (estopUrl) {
+    let res = null;
+    try {
+      res = await fetch(estopUrl, { method: 'POST', headers: api.headers(), cache: 'no-store' });
+    } catch { res = null; }   // not reachable (a proxy in between, a firewall): the fallback below
+    if (res && res.ok) return { via: 'endpoint', ...(await res.json()) };
+    if (res && (res.status === 401 || res.status === 403)) {
+      const body = await res.json().catch(() => ({}));
+      throw new ApiError(res.status, body.detail || `E-stop refused (${res.status})`);
+    }
+  }
+  return { via: 'api', latch: await api.post('/api/estop') };
+}
+
 async function refreshStatus() {
   const conn = document.getElementById('conn');
   try {
     lastStatus = await api.get('/api/status');
+    learnEstopEndpoint(lastStatus.estop_endpoint);
     conn.textContent = `server ${lastStatus.version} · ${lastStatus.experiments.length} running`;
     conn.className = 'conn ok';
     renderLatch(lastStatus.estop);
@@ -88,7 +128,9 @@ async function estop() {
   const btn = document.getElementById('estop');
   btn.classList.add('firing');
   try {
-    const latch = await api.post('/api/estop');
+    const out = await fireEstop();
+    const latch = out.latch ?? { latched: true, since: new Date().toISOString(), by: 'operator',
+                                 stopped: out.flagged ?? [] };
     renderLatch(latch);
     toast(`E-stop: ${latch.stopped.length} experiment(s) stopped`);
     document.dispatchEvent(new CustomEvent('armlab:estop', { detail: latch }));

@@ -85,17 +85,39 @@ class _Handler(BaseHTTPRequestHandler):
         elif n > 65536:
             self.close_connection = True
 
+    def parse_request(self) -> bool:
+        ok = super().parse_request()
+        if ok:   # counted before it is handled, so a reply's reader sees its own request counted
+            self.server.owner.count(self.command)
+        return ok
+
     def do_OPTIONS(self) -> None:   # CORS preflight (Authorization is not a simple header)
         origin = self.headers.get("Origin")
         if not origin or not self.server.owner.origin_allowed(origin):
             self._reply(403, {"detail": f"origin {origin!r} may not call the E-stop endpoint"})
             return
-        self._reply(200, {}, {"Access-Control-Allow-Methods": "POST, OPTIONS",
+        self._reply(200, {}, {"Access-Control-Allow-Methods": "POST, GET, OPTIONS",
                                 "Access-Control-Allow-Headers": "Authorization, Content-Type",
-                                "Access-Control-Max-Age": "600"})
+                                "Access-Control-Max-Age": "7200"})   # Chromium's cap
+
+    def _role(self) -> str | None:
+        auth = self.headers.get("Authorization") or ""
+        scheme, _, token = auth.partition(" ")
+        return self.server.owner.tokens.role(token.strip()) if scheme.lower() == "bearer" else None
 
     def do_GET(self) -> None:
-        self._reply(405, {"detail": f"use POST {ESTOP_PATH}"}, {"Allow": "POST, OPTIONS"})
+        """What the endpoint is and whether this token may fire it. The dashboard calls it when it
+        learns the endpoint: its preflight puts POST with Authorization in the browser's preflight
+        cache (``Access-Control-Max-Age``), so the E-stop itself is a single request."""
+        if urlsplit(self.path).path != ESTOP_PATH:
+            self._reply(404, {"detail": f"no route {self.path!r}; the E-stop is POST {ESTOP_PATH}"})
+            return
+        role = self._role()
+        if role is None:
+            self._reply(401, {"detail": "missing or invalid token: send 'Authorization: Bearer <operator token>'"},
+                        {"WWW-Authenticate": "Bearer"})
+            return
+        self._reply(200, {**self.server.owner.info(), "may_fire": role == "operator"})
 
     def do_POST(self) -> None:
         received = time.monotonic()
@@ -103,9 +125,7 @@ class _Handler(BaseHTTPRequestHandler):
         if urlsplit(self.path).path != ESTOP_PATH:
             self._reply(404, {"detail": f"no route {self.path!r}; the E-stop is POST {ESTOP_PATH}"})
             return
-        auth = self.headers.get("Authorization") or ""
-        scheme, _, token = auth.partition(" ")
-        role = self.server.owner.tokens.role(token.strip()) if scheme.lower() == "bearer" else None
+        role = self._role()
         if role is None:
             self._reply(401, {"detail": "missing or invalid token: send 'Authorization: Bearer <operator token>'"},
                         {"WWW-Authenticate": "Bearer"})
@@ -143,6 +163,8 @@ class EstopServer:
         self._httpd = _Server((host, port), _Handler)
         self._httpd.owner = self
         self.host, self.port = self._httpd.server_address[:2]
+        self.requests: dict[str, int] = {}      # by method, answered so far (preflights among them)
+        self._count_lock = threading.Lock()
         self._thread = threading.Thread(target=self._httpd.serve_forever, kwargs={"poll_interval": 0.5},
                                         name="estop-endpoint", daemon=True)
 
@@ -156,7 +178,11 @@ class EstopServer:
         self._thread.join(5.0)
 
     def info(self) -> dict[str, Any]:
-        return {"port": self.port, "path": ESTOP_PATH, "method": "POST"}
+        return {"port": self.port, "path": ESTOP_PATH, "method": "POST", "requests": dict(self.requests)}
+
+    def count(self, method: str) -> None:
+        with self._count_lock:
+            self.requests[method] = self.requests.get(method, 0) + 1
 
     def origin_allowed(self, origin: str) -> bool:
         origin = origin.rstrip("/")
