@@ -116,8 +116,11 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         from server.lag import LoopLagProbe
 
         loop = asyncio.get_running_loop()
-        app.state.lag = LoopLagProbe().start(loop)
+        app.state.lag = LoopLagProbe(window_s=settings.lag_window_s).start(loop)
         loop.run_in_executor(None, warm_controllers)   # the first start is quicker
+        from server.monitor import warm as warm_monitor
+
+        loop.run_in_executor(None, warm_monitor)       # and its model monitor's first set-up
 
         store = recordings = None
         if sessions_available():

@@ -68,14 +68,15 @@ class LoopLagProbe:
     def rounds(self) -> int:
         return self._n
 
-    def stats(self) -> dict[str, float | int | None]:
-        """``loop_lag_p99_ms``, ``loop_lag_max_ms`` over the window, and the rounds they cover (any thread)."""
+    def stats(self, window_s: float | None = None) -> dict[str, float | int | None]:
+        """``loop_lag_p99_ms``, ``loop_lag_max_ms`` over the last ``window_s`` (default and at most the
+        probe's window), and the rounds they cover. Safe from any thread."""
+        w = self.window_s if window_s is None else min(float(window_s), self.window_s)
         n = min(self._n, len(self._lag))
         lag, t = self._lag[:n].copy(), self._t[:n].copy()
-        lag = lag[t >= time.monotonic() - self.window_s]
+        lag = lag[t >= time.monotonic() - w]
         if not len(lag):
-            return {"loop_lag_p99_ms": None, "loop_lag_max_ms": None, "loop_lag_rounds": 0,
-                    "loop_lag_window_s": self.window_s}
+            return {"loop_lag_p99_ms": None, "loop_lag_max_ms": None, "loop_lag_rounds": 0, "loop_lag_window_s": w}
         return {"loop_lag_p99_ms": round(float(np.percentile(lag, 99)) * 1e3, 3),
                 "loop_lag_max_ms": round(float(lag.max()) * 1e3, 3), "loop_lag_rounds": int(len(lag)),
-                "loop_lag_window_s": self.window_s}
+                "loop_lag_window_s": w}

@@ -225,6 +225,25 @@ class ModelMonitor:
                 "last": self.last, "session_id": getattr(self.exp, "session_id", None)}
 
 
+def warm() -> None:
+    """Load the monitor's compiled kernels (numba cache) and design code once, at start-up in a worker
+    thread, so the first run's set-up does not pay for them. Best effort."""
+    from types import SimpleNamespace
+
+    from drivers import telemetry
+    from plant.rig import builtin_rig_names, load_rig
+
+    for name in builtin_rig_names():
+        try:
+            rig = load_rig(name)
+            mon = ModelMonitor(SimpleNamespace(rig=rig, session_id=None))
+            rows = np.random.default_rng(0).normal(0.0, 1e-3, (mon.warm + mon.step, len(telemetry.names(rig.kind))))
+            mon.on_rows(rows[:mon.warm], 0, 0)
+            mon.on_rows(rows[mon.warm:], mon.warm, 0)
+        except Exception:   # a rig the monitor cannot model: its run will say so
+            log.debug("monitor warm-up on %s failed", name, exc_info=True)
+
+
 def monitor_factory(exp: Any) -> ModelMonitor:
     """Consumer factory for ``ExperimentManager.consumer_factories``."""
     exp.monitor = ModelMonitor(exp)

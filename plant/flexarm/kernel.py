@@ -213,7 +213,7 @@ def outputs(x, P, y):
         y[2 + k] = s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)   # whole records: the GIL stays free for the web process's other threads
 def run_open_loop(x, U, P, wk, Y, X):
     """Simulate len(U) samples from x (modified in place).
 

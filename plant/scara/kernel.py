@@ -287,7 +287,7 @@ def step(params, x, u, h, nsub, out):
     out[0], out[1], out[2], out[3], out[4], out[5] = q1, q2, q3, v1, v2, v3
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)   # whole records: the GIL stays free for the web process's other threads
 def simulate(params, x0, U, h, nsub):
     """Run :func:`step` over an input sequence.
 

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
-from fastapi import APIRouter, Request
+from fastapi import APIRouter, Query, Request
 
 from armlab import __version__
 from server.auth import Viewer
@@ -20,7 +20,11 @@ async def health() -> dict[str, Any]:
 
 
 @router.get("/api/status", summary="E-stop, running experiments and their loop timing")
-def status(manager: Manager, request: Request, _: Viewer) -> dict[str, Any]:
+def status(manager: Manager, request: Request, _: Viewer,
+           lag_window_s: Annotated[float | None, Query(gt=0, le=3600, allow_inf_nan=False,
+                                                       description="web.loop_lag_* over the last this many s "
+                                                                   "(default and at most settings.lag_window_s)")]
+           = None) -> dict[str, Any]:
     """Per running experiment, ``loop`` holds ``rate_hz`` (measured over the last
     ≤ 5 s), ``period_error_p99_us`` (|actual − nominal period|), ``overruns``
     (cycles whose work ended after the next deadline), ``cycles``,
@@ -43,7 +47,7 @@ def status(manager: Manager, request: Request, _: Viewer) -> dict[str, Any]:
                      "controller": e.controller_name, "state": e.state, "session_id": e.session_id,
                      "setpoint": e.setpoint, "loop": loop})
     lag = getattr(request.app.state, "lag", None)
-    web = lag.stats() if lag is not None else {"loop_lag_p99_ms": None, "loop_lag_max_ms": None}
+    web = lag.stats(lag_window_s) if lag is not None else {"loop_lag_p99_ms": None, "loop_lag_max_ms": None}
     es = getattr(request.app.state, "estop_server", None)
     return {"version": __version__, "estop": manager.estop, "experiments": exps, "warnings": warnings,
             "max_experiments": manager.settings.loop.max_experiments, "web": web,
