@@ -88,6 +88,13 @@ class SessionRecording:
         if len(rows):
             self.recorder.append(rows)
 
+    def view(self) -> dict[str, Any]:
+        """What the recording has taken and lost so far, in samples (for GET /api/status)."""
+        st = self.recorder.stats
+        return {"session_id": self.session_id, "appended": st.appended, "written": st.written,
+                "lost": st.dropped + st.missing_upstream, "gaps": st.gaps, "queued_chunks": st.queued_chunks,
+                "write_errors": st.write_errors}
+
     def on_event(self, t: float | None, kind: str, payload: Any) -> None:
         from server.experiments import jsonable
 

@@ -31,6 +31,10 @@ def status(manager: Manager, request: Request, _: Viewer,
     ``stale_cycles`` (no fresh driver data), the scheduling ``policy`` granted
     and a ``warning`` when it is not real-time.
 
+    ``recording`` (per experiment, when it is recorded) counts the samples
+    taken, written and ``lost`` (each loss is also a gap in the session), and
+    how far its thread is ``behind_samples`` the loop.
+
     ``web`` is the web process's own health: ``loop_lag_p99_ms`` and
     ``loop_lag_max_ms``, how late its event loop ran a repeating 10 ms timer
     over the last ``loop_lag_window_s`` (server.lag). ``estop_endpoint`` is
@@ -43,9 +47,18 @@ def status(manager: Manager, request: Request, _: Viewer,
         for w in [loop.get("warning")] + [f"experiment {e.id}: {w}" for w in e.warnings]:
             if w and w not in warnings:
                 warnings.append(w)
+        rec = next((c.view() for c in list(e.consumers) if type(c).__name__ == "SessionRecording"), None)
+        ring = e.ring
+        for d in list(e.drains):
+            if type(d.consumer).__name__ == "SessionRecording" and rec is not None and ring is not None:
+                rec["behind_samples"] = max(0, ring.write_seq - d.reader.seq) if ring.ints is not None else None
+        if rec is not None and rec["lost"]:
+            msg = f"experiment {e.id}: the recording lost {rec['lost']} samples ({rec['gaps']} gap(s) in the session)"
+            if msg not in warnings:
+                warnings.append(msg)
         exps.append({"id": e.id, "rig": e.rig_name, "kind": e.kind, "driver": e.driver,
                      "controller": e.controller_name, "state": e.state, "session_id": e.session_id,
-                     "setpoint": e.setpoint, "loop": loop})
+                     "setpoint": e.setpoint, "loop": loop, "recording": rec})
     lag = getattr(request.app.state, "lag", None)
     web = lag.stats(lag_window_s) if lag is not None else {"loop_lag_p99_ms": None, "loop_lag_max_ms": None}
     es = getattr(request.app.state, "estop_server", None)

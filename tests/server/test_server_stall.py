@@ -252,3 +252,19 @@ def test_estop_endpoint_answers_the_dashboards_cors_preflight(app_client):
     assert headers.get("Access-Control-Allow-Origin") == f"http://localhost:{web_port}"
     _wait(lambda: c.get("/api/status", headers=VI).json()["estop"]["latched"], 30, "the latch")
     c.post("/api/estop/reset", headers=OP)
+
+
+def test_status_shows_what_the_recording_took_and_lost(app_client):
+    c = app_client
+    eid = start(c)
+    try:
+        rec = None
+        for _ in range(200):
+            e = next(x for x in c.get("/api/status", headers=VI).json()["experiments"] if x["id"] == eid)
+            rec = e["recording"]
+            if rec["appended"] > 100:
+                break
+        assert rec["session_id"] == _exp(c, eid).session_id and rec["appended"] > 100
+        assert rec["lost"] == 0 and rec["gaps"] == 0 and rec["behind_samples"] >= 0
+    finally:
+        c.post(f"/api/experiments/{eid}/stop", headers=OP)
