@@ -203,7 +203,8 @@ def hello_t0(port: int, eid: str) -> float | None:
     """t0_monotonic of the experiment's loop (the telemetry hello)."""
     import websockets.sync.client as wsc
 
-    with wsc.connect(f"ws://127.0.0.1:{port}/ws/telemetry?experiment={eid}&token={VIEWER}") as ws:
+    with wsc.connect(f"ws://127.0.0.1:{port}/ws/telemetry?experiment={eid}&token={VIEWER}",
+                     open_timeout=120) as ws:
         return json.loads(ws.recv(timeout=30))["t0_monotonic"]
 
 
@@ -273,6 +274,9 @@ def main() -> int:
     health: list[float] = []
     trials: list[dict] = []
     errors: list[str] = []
+    web: dict = {"loop_lag_p99_ms": None, "loop_lag_max_ms": None}
+    measured_from = time.monotonic()
+    messages = None
     try:
         api = Http(port)
         while True:
@@ -308,9 +312,17 @@ def main() -> int:
                 trials.append(estop_trial(api, port, estop_port, args.run_s, connected, deadline))
             except Exception as exc:
                 errors.append(f"{type(exc).__name__}: {exc}")
-                api.call("POST", "/api/estop/reset")
+                try:
+                    api.call("POST", "/api/estop/reset")
+                    for e in api.call("GET", "/api/experiments")[1] or []:
+                        if e["state"] in ("starting", "running"):
+                            api.call("POST", f"/api/experiments/{e['id']}/stop")
+                except Exception as exc2:
+                    errors.append(f"cleanup: {type(exc2).__name__}: {exc2}")
         status = api.call("GET", f"/api/status?lag_window_s={time.monotonic() - measured_from:.3f}")[1]
         web = status["web"]
+    except Exception as exc:
+        errors.append(f"aborted: {type(exc).__name__}: {exc}")
     finally:
         stop.set()
         stop_mp.set()
@@ -345,7 +357,7 @@ def main() -> int:
         "health_p50_ms": round(float(np.percentile(hl, 50)), 2), "health_max_ms": round(float(hl.max()), 2),
         "health_requests": len(health), "loop_lag_rounds": web.get("loop_lag_rounds"),
         "loop_lag_window_s": web.get("loop_lag_window_s"),
-        "imports": load["imports"], "analyses": load["analyses"], "messages_read": messages.value,
+        "imports": load["imports"], "analyses": load["analyses"], "messages_read": messages.value if messages is not None else 0,
         "measured_s": round(time.monotonic() - measured_from, 1), "total_s": round(time.monotonic() - t_start, 1),
         "errors": errors + load["import_errors"][:3] + load["analysis_errors"][:3],
     }

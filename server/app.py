@@ -115,7 +115,13 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
 
         from server.lag import LoopLagProbe
 
+        import sys
+
         loop = asyncio.get_running_loop()
+        # the event loop makes a system call per socket write and waits for the GIL after each one: with a
+        # CPU-bound worker thread (an analysis, an import) that wait is the switch interval, 5 ms by default
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, 0.001))
         app.state.lag = LoopLagProbe(window_s=settings.lag_window_s).start(loop)
         loop.run_in_executor(None, warm_controllers)   # the first start is quicker
         from server.monitor import warm as warm_monitor
@@ -169,6 +175,7 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
             await asyncio.to_thread(estop_server.close)
             await manager.close()
             app.state.lag.stop()
+            sys.setswitchinterval(switch)
             if app.state.analysis_jobs is not None:
                 app.state.analysis_jobs.close()
             if recordings is not None:
