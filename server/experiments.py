@@ -286,8 +286,9 @@ class ExperimentManager:
         exp = Experiment(uuid.uuid4().hex[:12], body["rig"], rig, source, body["driver"],
                          opts.model_dump(mode="json"), body["controller"], ctl, user)
         n_cols = len(exp.channels)
-        exp.ring = await asyncio.to_thread(rb.TickRing.create, n_cols,
-                                           max(1024, int(self.settings.loop.ring_seconds * exp.rate_hz)))
+        # synchronous (no await between the checks above and registering the experiment: two starts on one
+        # rig must not both pass); cheap: the segment's pages are the kernel's zero pages until written
+        exp.ring = rb.TickRing.create(n_cols, max(1024, int(self.settings.loop.ring_seconds * exp.rate_hz)))
         loop = asyncio.get_running_loop()
         exp._started = loop.create_future()
         self.experiments[exp.id] = exp
