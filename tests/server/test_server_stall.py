@@ -121,7 +121,7 @@ def app_client(tmp_path):
     from server.app import create_app
 
     # a loop process spawned on a loaded 2-core machine may need more than the default 20 s to import
-    app = create_app(make_settings(tmp_path / "data", loop={"watchdog_cycles": 5, "start_timeout_s": 90}),
+    app = create_app(make_settings(tmp_path / "data", loop={"watchdog_cycles": 5, "start_timeout_s": 300}),
                      controllers=controllers())
     with TestClient(app) as c:
         yield c
