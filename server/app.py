@@ -2,12 +2,15 @@
 
 Lifespan, opened in this order and closed in the mirror order::
 
+    event-loop lag probe (server.lag; /api/status reports it)
     session store (migrated; crashed recorders' spools stored, their sessions marked 'crashed'; an
         unreachable database is retried in the background and session routes answer 503 meanwhile)
     experiment manager (a warm loop process; per-experiment tick consumers)
+    E-stop endpoint (its own thread and port: server.routes.estop.EstopServer)
     3D view (viser on loopback, its publisher thread; a tick consumer per experiment)
     ── serving ──
     3D view: publisher and viser stopped
+    E-stop endpoint: closed
     experiment manager: every running experiment stopped ('stopped'), loops joined
     session store: recordings flushed and closed, store closed
 
@@ -111,7 +114,20 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         from server.process import warm_controllers
         from server.stream import TelemetryHub
 
-        asyncio.get_running_loop().run_in_executor(None, warm_controllers)   # the first start is quicker
+        from server.lag import LoopLagProbe
+
+        import sys
+
+        loop = asyncio.get_running_loop()
+        # the event loop makes a system call per socket write and waits for the GIL after each one: with a
+        # CPU-bound worker thread (an analysis, an import) that wait is the switch interval, 5 ms by default
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, 0.001))
+        app.state.lag = LoopLagProbe(window_s=settings.lag_window_s).start(loop)
+        loop.run_in_executor(None, warm_controllers)   # the first start is quicker
+        from server.monitor import warm as warm_monitor
+
+        loop.run_in_executor(None, warm_monitor)       # and its model monitor's first set-up
 
         store = recordings = None
         if sessions_available():
@@ -120,9 +136,10 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
             from sessions.store import StoreUnavailable
 
             # an unreachable database does not stop the server: recordings spool, routes answer 503
-            store = SessionStore.from_url(settings.database_url, settings.data_dir, allow_unavailable=True)
-            try:
-                crashed = store.mark_unfinished_crashed()    # after storing what crashed recorders spooled
+            store = await asyncio.to_thread(SessionStore.from_url, settings.database_url, settings.data_dir,
+                                            allow_unavailable=True)
+            try:   # after storing what crashed recorders spooled
+                crashed = await asyncio.to_thread(store.mark_unfinished_crashed)
                 if crashed:
                     log.warning("%d session(s) left open by a previous run marked 'crashed'", len(crashed))
             except StoreUnavailable as exc:
@@ -130,7 +147,7 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
             if settings.record_sessions:
                 from server.recording import Recordings
 
-                recordings = Recordings(store)
+                recordings = Recordings(store, buffer_seconds=settings.loop.ring_seconds)
         app.state.store = store
 
         def hub(exp: Any) -> TelemetryHub:
@@ -142,8 +159,14 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
 
         factories = [hub] + ([recordings] if recordings is not None else []) + [monitor_factory]
         app.state.analysis_jobs = AnalysisJobs(lambda: app.state.store) if store is not None else None
-        manager = ExperimentManager(settings, load_rigs(settings), ctl, factories, warm=warm_loop)
+        manager = ExperimentManager(settings, await asyncio.to_thread(load_rigs, settings), ctl, factories,
+                                    warm=warm_loop)
         app.state.manager = manager
+        from server.routes.estop import EstopServer
+
+        estop_server = EstopServer(manager, app.state.tokens, loop, settings.host, settings.estop_port,
+                                   web_port=settings.port, origins=settings.estop_origins).start()
+        app.state.estop_server = estop_server
         from server.view3d import open_view3d   # the 3D view (viser on loopback; /viser/ relays to it)
 
         view3d = await asyncio.to_thread(open_view3d, settings, {n: r for n, (r, _) in manager.rigs.items()})
@@ -156,7 +179,11 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
             if view3d is not None:
                 app.state.view3d = None
                 await asyncio.to_thread(view3d.close)
+            app.state.estop_server = None
+            await asyncio.to_thread(estop_server.close)
             await manager.close()
+            app.state.lag.stop()
+            sys.setswitchinterval(switch)
             if app.state.analysis_jobs is not None:
                 app.state.analysis_jobs.close()
             if recordings is not None:
@@ -213,6 +240,8 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         app.include_router(r)
     app.state.store = None
     app.state.view3d = None
+    app.state.lag = None
+    app.state.estop_server = None
     app.state.analysis_jobs = None
     app.state.programmes = {}
     if sessions_available() and importlib.util.find_spec("sessions.api") is not None:

@@ -36,6 +36,11 @@ CONSECUTIVE = 3
 
 
 class ModelMonitor:
+    # fed on its own thread (server.experiments.RingDrain): the first _setup (filter design, kernels)
+    # takes seconds and the per-batch filter is CPU work, neither belongs on the event loop
+    threaded = True
+    drain_interval_s = 0.1
+
     def __init__(self, exp: Any):
         from drivers import telemetry
 
@@ -218,6 +223,25 @@ class ModelMonitor:
                 "windows_flagged": self.flagged, "consecutive": self.streak, "window_s": WINDOW_S,
                 "noise_std": dict(zip(self.names, map(float, getattr(self, "sigma", np.zeros(len(self.names)))))),
                 "last": self.last, "session_id": getattr(self.exp, "session_id", None)}
+
+
+def warm() -> None:
+    """Load the monitor's compiled kernels (numba cache) and design code once, at start-up in a worker
+    thread, so the first run's set-up does not pay for them. Best effort."""
+    from types import SimpleNamespace
+
+    from drivers import telemetry
+    from plant.rig import builtin_rig_names, load_rig
+
+    for name in builtin_rig_names():
+        try:
+            rig = load_rig(name)
+            mon = ModelMonitor(SimpleNamespace(rig=rig, session_id=None))
+            rows = np.random.default_rng(0).normal(0.0, 1e-3, (mon.warm + mon.step, len(telemetry.names(rig.kind))))
+            mon.on_rows(rows[:mon.warm], 0, 0)
+            mon.on_rows(rows[mon.warm:], mon.warm, 0)
+        except Exception:   # a rig the monitor cannot model: its run will say so
+            log.debug("monitor warm-up on %s failed", name, exc_info=True)
 
 
 def monitor_factory(exp: Any) -> ModelMonitor:

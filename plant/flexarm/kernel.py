@@ -232,7 +232,7 @@ def outputs(x, P, y):
             y[c] += eval_node(P.uroot[k], P.uop, P.ua, P.ub, P.uval, x, nz, jm, ip[I_U], C)
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)   # whole records: the GIL stays free for the web process's other threads
 def run_open_loop(x, U, P, wk, Y, X):
     """Simulate len(U) samples from x (modified in place).
 
