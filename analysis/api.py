@@ -272,15 +272,16 @@ def _structures(rig: FlexArmRig) -> list[Nominal]:
 
     The mode set is the rig's nominal structure (``plant.flexarm.structure``,
     the same for ``modes``, ``identify``, the controllers and the simulated
-    driver). Only when the rig file does not pin it is the other set tried on
-    the record too, and it replaces the default only if it halves the error
-    (``SWITCH_RATIO``): the pinned-free modes are exact for the hub-free
-    vibration, but a slow, quasi-static deflection (smooth tracking) is spanned
-    better by the clamped-free ones, and a record of it says so.
+    driver) and is tried first. The other set is tried on the record too, even
+    when the rig file names a boundary (the spec's example file names
+    "clamped-free", and users copy it), and it replaces the first only if it
+    halves the error (``SWITCH_RATIO``): a truncated basis is a numerical
+    choice, not a physical effect, so the record decides. The pinned-free
+    modes are exact for the hub-free vibration; a slow, quasi-static
+    deflection (smooth tracking) is spanned better by the clamped-free ones.
     """
     first = nominal_structure(rig).boundary
-    bases = [first] if "boundary" in rig.model.pinned else \
-        [first] + [b for b in ("pinned-free", "clamped-free") if b != first]
+    bases = [first] + [b for b in ("pinned-free", "clamped-free") if b != first]
     return [Nominal(b, t) for b in bases for t in STRUCTURES]
 
 
