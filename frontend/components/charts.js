@@ -1,7 +1,7 @@
 // The four telemetry plots of a rig kind (live page and replay): which channels, in
 // which units, with setpoint and estimates beside the measurement.
 
-import { StripChart } from './plot.js';
+import { StripChart, TimeLink } from './plot.js';
 
 const C = { meas: '#1f5fbf', sp: '#1a8a3a', est: '#d9480f', b: '#7b2cbf', c: '#5c6b7a' };
 
@@ -57,7 +57,9 @@ export class TelemetryCharts {
     this.el = document.createElement('div');
     this.el.className = 'charts';
     parent.append(this.el);
+    this.link = new TimeLink();        // the four plots zoom together and share the time cursor
     this.charts = LAYOUTS[kind].map((p) => new StripChart(this.el, {
+      link: this.link,
       title: p.title,
       yLabel: `${p.symbol} (${p.unitShown ?? units[p.unit] ?? '?'})`,
       minSpan: p.minSpan,

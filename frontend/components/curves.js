@@ -2,7 +2,7 @@
 // the stretches where the model's prediction error leaves the noise band (the server's
 // `failures`, each naming its channels). A playhead marks the time the 3D view shows.
 
-import { Plot } from './plot.js';
+import { Plot, TimeLink } from './plot.js';
 import { channel } from './physics.js';
 
 export const COLORS = { meas: '#1f5fbf', nominal: '#5c6b7a', model: '#d9480f' };
@@ -71,8 +71,12 @@ export function addHooks(plot, hooks) {
 }
 
 export class ModelCurves {
-  /** @param {HTMLElement} parent @param {string[]} channels the analysis's output channels */
-  constructor(parent, channels) {
+  /**
+   * @param {HTMLElement} parent @param {string[]} channels the analysis's output channels
+   * @param {TimeLink} [link] the page's time axis (zoom and cursor shared with the residuals and the 3D view)
+   */
+  constructor(parent, channels, link = new TimeLink()) {
+    this.link = link;
     this.el = document.createElement('div');
     this.el.className = 'charts analysis-curves';
     parent.append(this.el);
@@ -85,6 +89,7 @@ export class ModelCurves {
         title: `${info.symbol}: ${info.name}`,
         yLabel: `${info.symbol} (${info.unit})`,
         height: 200,
+        link,
         series: [
           { key: 'nominal', label: 'nominal model', color: COLORS.nominal, dash: [5, 4], scale: info.scale },
           { key: 'model', label: 'your model', color: COLORS.model, scale: info.scale },
@@ -92,7 +97,7 @@ export class ModelCurves {
         ],
       });
       p.el.dataset.channel = c;
-      addHooks(p, shadeHooks(() => this.windowsFor(c), () => this.playhead));
+      addHooks(p, shadeHooks(() => this.windowsFor(c), () => null));   // the playhead is the link's cursor
       return p;
     });
   }
@@ -119,10 +124,10 @@ export class ModelCurves {
     });
   }
 
-  /** Move the playhead (s, record clock); null hides it. */
-  setPlayhead(t) {
+  /** Move the playhead (s, record clock) — the shared time cursor; null hides it. */
+  setPlayhead(t, src = 'playback') {
     this.playhead = t;
-    for (const p of this.plots) p.u.redraw(false, false);
+    this.link.setCursor(t, src);
   }
 
   destroy() { for (const p of this.plots) p.destroy(); this.el.remove(); }

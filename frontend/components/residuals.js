@@ -30,22 +30,15 @@ function bandHooks(b) {
   };
 }
 
-/** Widen a plot's y range to show 0 and the band ±b, so the data is seen against it. */
-function includeBand(plot, b) {
-  if (!(b > 0)) return;
-  const [lo, hi] = plot._yRange;
-  const range = [Math.min(lo, -1.2 * b), Math.max(hi, 1.2 * b)];
-  plot._yRange = range;
-  plot.u.setScale('y', { min: range[0], max: range[1] });
-}
-
 export class ResidualPanel {
   /**
    * @param {HTMLElement} parent
    * @param {string[]} channels outputs @param {string[]} inputs e.g. ["torque"]
    * @param {number} rateHz sampling rate (lags in ms)
+   * @param {import('./plot.js').TimeLink} [link] the page's time axis: the error in time zooms and shares the cursor with it
    */
-  constructor(parent, channels, inputs, rateHz) {
+  constructor(parent, channels, inputs, rateHz, link) {
+    this.link = link;
     this.channels = channels;
     this.inputs = inputs;
     this.lagMs = 1000 / (rateHz || 1000);
@@ -76,7 +69,7 @@ export class ResidualPanel {
     const c = this.select.value;
     const info = channel(c);
     const lag = 'lag (ms)';
-    const time = new Plot(this.grid, { title: 'Prediction error in time', yLabel: `e ${info.symbol} (${info.unit})`, height: 170,
+    const time = new Plot(this.grid, { title: 'Prediction error in time', yLabel: `e ${info.symbol} (${info.unit})`, height: 170, link: this.link,
       series: [{ label: 'measured − model', color: C.e, scale: info.scale }] });
     addHooks(time, shadeHooks(() => this.failures.filter((w) => w.channels?.includes(c)), () => null));
     addHooks(time, bandHooks(() => 3 * (this.noise[c] ?? 0) * info.scale));
@@ -121,8 +114,8 @@ export class ResidualPanel {
     const y = s.model[c];
     const e = new Float64Array(m.length);
     for (let i = 0; i < m.length; i++) e[i] = m[i] - y[i];
+    time.includeY = 3 * (this.noise[c] ?? 0) * info.scale;
     time.setData(s.t, [e]);
-    includeBand(time, 3 * (this.noise[c] ?? 0) * info.scale);
 
     const fmax = Number(this.fsel.value);
     const f = s.spectrum.f;
@@ -136,11 +129,11 @@ export class ResidualPanel {
 
     const cor = s.correlations;
     const lagsPos = cor.auto[c].map((_, i) => i * this.lagMs);
+    auto.includeY = cor.bound;
     auto.setData(lagsPos, [cor.auto[c]]);
-    includeBand(auto, cor.bound);
     const lags = cor.lags.map((l) => l * this.lagMs);
+    cross.includeY = cor.bound;
     cross.setData(lags, this.inputs.map((u) => cor.cross[c][u] ?? []));
-    includeBand(cross, cor.bound);
 
     const sm = cor.summary?.[c];
     if (sm) {

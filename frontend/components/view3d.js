@@ -7,6 +7,7 @@
 import { h, showError, clearError } from './feedback.js';
 
 const FOLLOW_RENEW_MS = 1000;
+const FOLLOW_MIN_MS = 50;     // at most 20 immediate follows a second (a held arrow key)
 
 export class View3D {
   /**
@@ -107,13 +108,31 @@ export class View3D {
    */
   follow(session, position, speed, paused, now = false) {
     const t = performance.now();
-    if (!now && t - this._lastFollow < FOLLOW_RENEW_MS) return;
-    this._lastFollow = t;
-    this.send({ follow: { session, position, speed, paused } });
+    this._want = { session, position, speed, paused };
+    clearTimeout(this._trail);
+    if (now && t - this._lastFollow < FOLLOW_MIN_MS) {
+      // many changes at once (arrow keys held, a busy page): send the last one shortly, never drop it
+      this._trail = setTimeout(() => this._sendFollow(), FOLLOW_MIN_MS);
+      return;
+    }
+    if (!now && t - this._lastFollow < FOLLOW_RENEW_MS) {
+      // between renewals the server moves on at `speed`; the newest state still goes out in the end
+      this._trail = setTimeout(() => this._sendFollow(), FOLLOW_RENEW_MS - (t - this._lastFollow));
+      return;
+    }
+    this._sendFollow();
+  }
+
+  _sendFollow() {
+    if (!this._want || this.closed) return;
+    this._lastFollow = performance.now();
+    this.followSent = { ...this._want };
+    this.send({ follow: this._want });
   }
 
   destroy() {
     this.closed = true;
+    clearTimeout(this._trail);
     this.ws.close();
     this.el.remove();
   }

@@ -21,6 +21,7 @@ import { ModeShapePanel } from '../components/modeshapes.js';
 import { View3D } from '../components/view3d.js';
 import { channel, describeParam, effectName, paramInfo, pct } from '../components/physics.js';
 import { Playback } from '../components/playback.js';
+import { TimeLink } from '../components/plot.js';
 
 export const title = 'Analysis';
 const POLL_MS = 500;
@@ -201,17 +202,26 @@ class AnalysisPage {
         + 'Shaded red: where your model\'s error leaves the noise band, with how far. The green line is the moment the 3D view shows.'));
     this.failText = h('p', { id: 'failures', class: 'failures' });
     this.curvesBox.append(this.failText);
-    this.curves = new ModelCurves(this.curvesBox, this.channels);
+    // one time axis for the curves, the residual in time and the 3D view: zoom and cursor shared
+    this.link = new TimeLink();
+    this.curves = new ModelCurves(this.curvesBox, this.channels, this.link);
 
     const resBox = h('section', { class: 'panel', 'aria-labelledby': 'res-h' },
       h('h2', { id: 'res-h' }, 'What is left: the residuals'),
       h('p', { class: 'help' }, 'If the model lacked nothing, the error would be sensor noise: inside the green band in time, flat in frequency, uncorrelated with itself (beyond lag 0) and with the input.'));
-    this.residuals = new ResidualPanel(resBox, this.channels, INPUTS[kind] ?? [], this.info.rate_hz);
+    this.residuals = new ResidualPanel(resBox, this.channels, INPUTS[kind] ?? [], this.info.rate_hz, this.link);
 
     const view = h('div', { class: 'analysis-3d' });
     this.view3d = new View3D(view, this.ctx, { caption: '3D view: measured arm, translucent: your model' });
     this.playback = new Playback(view, (t, speed, paused, now) => this.playAt(t, speed, paused, now));
     this.view3d.el.insertBefore(this.playback.el, this.view3d.frame);
+    // a cursor put on a plot (click, arrow keys) moves the playback, hence the 3D ghost
+    this.link.on((what, t, src) => {
+      if (what === 'cursor' && src !== 'playback' && t != null) {
+        if (!this.playback.paused) this.playback.pause();
+        this.playback.seek(t, true);
+      }
+    });
 
     const side = h('aside', { class: 'analysis-side', 'aria-label': 'suspects and guided experiments' });
     const main = h('div', { class: 'analysis-main' }, this.curvesBox, resBox, view);
@@ -447,6 +457,9 @@ class AnalysisPage {
       ladder: this.result ? this.rungs() : [],
       simMs: this.simMs,
       ghost: this.ghost ?? null,
+      cursor: this.link?.cursor ?? null,
+      zoom: this.link?.zoom ?? null,
+      playback: this.playback ? { t: this.playback.t, paused: this.playback.paused } : null,
     };
   }
 
