@@ -4,6 +4,7 @@
 import { Api, ApiError, findToken } from './api.js';
 import { Router } from './router.js';
 import { showError, clearError } from './components/feedback.js';
+import { ESTOP_VIEWER, currentRole, operatorOnly, setRole } from './components/roles.js';
 
 /** The pages. Analysis (issue 8) and characterise (issue 9) add their entries here. */
 const ROUTES = [
@@ -62,8 +63,10 @@ async function refreshStatus() {
   const conn = document.getElementById('conn');
   try {
     lastStatus = await api.get('/api/status');
-    conn.textContent = `server ${lastStatus.version} · ${lastStatus.experiments.length} running`;
+    conn.textContent = `server ${lastStatus.version} · ${lastStatus.experiments.length} running`
+      + (lastStatus.role ? ` · ${lastStatus.role}` : '');
     conn.className = 'conn ok';
+    if (lastStatus.role) setViewerUi(lastStatus.role);
     renderLatch(lastStatus.estop);
     for (const fn of statusListeners) fn(lastStatus);
   } catch (e) {
@@ -84,8 +87,31 @@ function renderLatch(estop) {
   }
 }
 
+/** The role's wording on the E-stop and the page (see docs/dashboard.md, "The E-stop"). */
+function setViewerUi(role) {
+  setRole(role);
+  const btn = document.getElementById('estop');
+  const viewer = role === 'viewer';
+  btn.setAttribute('aria-disabled', String(viewer));
+  btn.title = viewer ? ESTOP_VIEWER : 'Emergency stop: stops every running experiment and latches (key: Esc)';
+  const banner = document.getElementById('role-banner');
+  banner.hidden = !viewer;
+  banner.textContent = viewer ? 'You are watching with the viewer token: you can read, replay and analyse; '
+    + 'what moves the rigs (start, setpoint, gains, E-stop, import, delete) needs the operator token.' : '';
+}
+
 async function estop() {
   const btn = document.getElementById('estop');
+  if (currentRole() === 'viewer') {
+    // refused, not sent: a viewer may be anywhere, not at the bench (docs/dashboard.md)
+    toast(ESTOP_VIEWER);
+    const err = document.getElementById('estop-viewer');
+    err.textContent = ESTOP_VIEWER;
+    err.hidden = false;
+    clearTimeout(estop._t);
+    estop._t = setTimeout(() => { err.hidden = true; }, 8000);
+    return;
+  }
   btn.classList.add('firing');
   try {
     const latch = await api.post('/api/estop');
@@ -93,7 +119,7 @@ async function estop() {
     toast(`E-stop: ${latch.stopped.length} experiment(s) stopped`);
     document.dispatchEvent(new CustomEvent('armlab:estop', { detail: latch }));
   } catch (e) {
-    toast(`E-STOP FAILED: ${e.message}`);
+    toast(e instanceof ApiError && e.status === 403 ? ESTOP_VIEWER : `E-STOP FAILED: ${e.message}`);
     showError(document.getElementById('latch-error'), e);
     document.getElementById('latch').hidden = false;
   } finally {
@@ -131,6 +157,7 @@ function renderNav() {
 function init() {
   renderNav();
   document.getElementById('estop').addEventListener('click', estop);
+  operatorOnly(document.getElementById('latch-reset'));
   armEstopKey(window);
   document.getElementById('latch-reset').addEventListener('click', async () => {
     const err = document.getElementById('latch-error');

@@ -16,13 +16,13 @@ export class GainsPanel {
     this.gains = null;
     this.summary = h('p', { class: 'muted' }, 'Start an experiment to see its gains.');
     this.tables = h('div', { class: 'gain-tables' });
-    this.mode = h('select', { id: 'gains-mode', name: 'mode' },
+    this.mode = h('select', { id: 'gains-mode', name: 'mode', 'data-operator': true },
       h('option', { value: 'gains' }, 'gains (set directly)'),
       h('option', { value: 'weights' }, 'weights (design)'));
-    this.text = h('textarea', { id: 'gains-json', name: 'gains', rows: 5, spellcheck: 'false',
+    this.text = h('textarea', { id: 'gains-json', name: 'gains', rows: 5, spellcheck: 'false', 'data-operator': true,
       'aria-describedby': 'gains-help gains-error' });
-    this.force = h('input', { id: 'gains-force', type: 'checkbox', name: 'force' });
-    this.apply = h('button', { type: 'submit', id: 'gains-apply' }, 'Apply');
+    this.force = h('input', { id: 'gains-force', type: 'checkbox', name: 'force', 'data-operator': true });
+    this.apply = h('button', { type: 'submit', id: 'gains-apply', 'data-operator': true }, 'Apply');
     this.err = h('p', { id: 'gains-error', class: 'error-text', role: 'alert' });
     this.form = h('form', { class: 'gains-form', novalidate: true },
       h('div', { class: 'row' }, h('label', { for: 'gains-mode' }, 'Edit'), this.mode),

@@ -66,7 +66,7 @@ export class GuidedRunner {
     const p = this.forEffect(effect);
     if (!p) return h('p', { class: 'help' }, 'No guided experiment for this effect.');
     const err = h('p', { class: 'error-text', role: 'alert' });
-    const btn = h('button', { type: 'button', class: 'guided-start', dataset: { effect, programme: p.id } },
+    const btn = h('button', { type: 'button', class: 'guided-start', 'data-operator': true, dataset: { effect, programme: p.id } },
       `▶ Run the experiment that exposes it: “${p.title}” (${Math.round(p.duration)} s)`);
     btn.addEventListener('click', () => this.start(effect, btn, err));
     this.buttons.push(btn);

@@ -40,8 +40,8 @@ function runForm(o, fields, label, extra = []) {
   const form = h('form', { class: 'cz-run', novalidate: true },
     ...extra, h('div', { class: 'grid3' }, ...fields),
     h('div', { class: 'row' },
-      h('button', { type: 'submit', id: 'cz-run', class: 'primary', disabled: o.running }, label),
-      h('button', { type: 'button', id: 'cz-stop', disabled: !o.running, onclick: () => o.stop() }, 'Stop')));
+      h('button', { type: 'submit', id: 'cz-run', class: 'primary', disabled: o.running, 'data-operator': true }, label),
+      h('button', { type: 'button', id: 'cz-stop', disabled: !o.running, onclick: () => o.stop(), 'data-operator': true }, 'Stop')));
   form.addEventListener('submit', (e) => {
     e.preventDefault();
     const values = {};

@@ -33,7 +33,7 @@ export class RigFilePanel {
     this.valIn = h('input', { id: 'own-value', name: 'value', type: 'text', inputmode: 'decimal', placeholder: '0.13', 'aria-describedby': 'own-error' });
     this.noteIn = h('input', { id: 'own-note', name: 'note', type: 'text', placeholder: 'why (kept with the version)' });
     this.ownErr = h('p', { id: 'own-error', class: 'error-text', role: 'alert' });
-    this.ownBtn = h('button', { type: 'submit', id: 'own-accept' }, 'Create a version with this change');
+    this.ownBtn = h('button', { type: 'submit', id: 'own-accept', 'data-operator': true }, 'Create a version with this change');
     this.ownForm = h('form', { class: 'own-change', novalidate: true, 'aria-labelledby': 'own-h' },
       h('h4', { id: 'own-h' }, 'Or change a key yourself'),
       h('datalist', { id: 'own-keys' }, ...KEYS.map((k) => h('option', { value: k }))),
@@ -83,7 +83,7 @@ export class RigFilePanel {
 
   proposal(p, i) {
     const err = h('p', { class: 'error-text', role: 'alert', id: `proposal-${i}-error` });
-    const btn = h('button', { type: 'button', class: 'primary accept', 'data-proposal': String(i), 'aria-describedby': `proposal-${i}-error` },
+    const btn = h('button', { type: 'button', class: 'primary accept', 'data-operator': true, 'data-proposal': String(i), 'aria-describedby': `proposal-${i}-error` },
       `Accept: new version of ${this.res.rig}`);
     btn.addEventListener('click', () => this.accept(p.updates, p.text, err, btn));
     const keys = Object.keys(p.updates);

@@ -70,7 +70,7 @@ class CharacterisePage {
         + 'or the rig chosen above. It becomes a session and is identified with the settings below.'),
       h('div', { class: 'grid2' }, h('label', { for: 'cz-csv' }, 'Measurement (CSV)'), this.csv,
         h('label', { for: 'cz-rigfile' }, 'Rig file (TOML, optional)'), this.rigToml),
-      h('div', { class: 'row' }, h('button', { type: 'submit', id: 'cz-import-btn' }, 'Import and identify')),
+      h('div', { class: 'row' }, h('button', { type: 'submit', id: 'cz-import-btn', 'data-operator': true }, 'Import and identify')),
       this.impBars, this.impErr);
     this.importForm.addEventListener('submit', (e) => { e.preventDefault(); this.importAndIdentify(); });
 

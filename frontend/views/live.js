@@ -42,8 +42,8 @@ class LivePage {
     this.noise = h('input', { id: 'noise', name: 'noise', type: 'checkbox', checked: true });
     this.effects = h('input', { id: 'effects', name: 'effects', type: 'text', placeholder: 'e.g. hub_coulomb_friction:torque=0.05',
       'aria-describedby': 'effects-help' });
-    this.startBtn = h('button', { type: 'submit', id: 'start', class: 'primary' }, 'Start');
-    this.stopBtn = h('button', { type: 'button', id: 'stop' }, 'Stop');
+    this.startBtn = h('button', { type: 'submit', id: 'start', class: 'primary', 'data-operator': true }, 'Start');
+    this.stopBtn = h('button', { type: 'button', id: 'stop', 'data-operator': true }, 'Stop');
     this.state = h('p', { id: 'exp-state', class: 'state', role: 'status', 'aria-live': 'polite' }, 'No experiment running.');
     this.expErr = h('p', { id: 'exp-error', class: 'error-text', role: 'alert' });
     this.simOpts = h('fieldset', { class: 'sim-opts' }, h('legend', {}, 'Simulator'),
@@ -62,9 +62,9 @@ class LivePage {
 
     this.spFields = h('div', { class: 'sp-fields' });
     this.spModeBox = h('div', { class: 'row sp-mode', role: 'radiogroup', 'aria-label': 'setpoint in' });
-    this.duration = h('input', { id: 'sp-duration', name: 'duration', type: 'number', step: 'any', placeholder: 'quickest',
+    this.duration = h('input', { id: 'sp-duration', name: 'duration', type: 'number', step: 'any', placeholder: 'quickest', 'data-operator': true,
       'aria-describedby': 'sp-duration-help' });
-    this.spBtn = h('button', { type: 'submit', id: 'sp-apply' }, 'Move');
+    this.spBtn = h('button', { type: 'submit', id: 'sp-apply', 'data-operator': true }, 'Move');
     this.spErr = h('p', { id: 'sp-error', class: 'error-text', role: 'alert' });
     this.spInfo = h('p', { id: 'sp-info', class: 'muted', 'aria-live': 'polite' });
     this.spForm = h('form', { class: 'sp-form', novalidate: true },
@@ -162,7 +162,7 @@ class LivePage {
       const l = lim[name];
       const limits = l ? `limits ${l[0].toFixed(3)} … ${l[1].toFixed(3)} ${unit}` : 'within reach';
       return [h('label', { for: id }, sym),
-        h('input', { id, name, type: 'number', step: 'any', required: true, 'aria-describedby': `${id}-lim sp-error` }),
+        h('input', { id, name, type: 'number', step: 'any', required: true, 'data-operator': true, 'aria-describedby': `${id}-lim sp-error` }),
         h('span', { class: 'unit', id: `${id}-lim` }, `${unit} · ${limits}`)];
     })));
     const durLim = lim.duration;

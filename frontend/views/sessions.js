@@ -56,7 +56,7 @@ class SessionsPage {
         h('label', { for: 'imp-rig' }, 'Rig file (TOML)'), this.rigToml,
         h('label', { for: 'imp-rig-name' }, 'Built-in rig'), this.rigName),
       h('p', { class: 'help' }, 'The spec\'s CSV format; every problem is reported with its line and column.'),
-      h('div', { class: 'row' }, h('button', { type: 'submit', class: 'primary' }, 'Import')),
+      h('div', { class: 'row' }, h('button', { type: 'submit', class: 'primary', id: 'imp-submit', 'data-operator': true }, 'Import')),
       this.impBars, this.impDone, this.impErr);
 
     root.append(
@@ -107,7 +107,7 @@ class SessionsPage {
     const id = s.id;
     const check = h('input', { type: 'checkbox', 'aria-label': `compare session ${id.slice(0, 8)}`, checked: this.selected.includes(id) });
     check.addEventListener('change', () => this.toggle(id, check.checked));
-    const del = h('button', { type: 'button', title: 'delete this session (operator)', 'aria-label': `delete session ${id.slice(0, 8)}` }, 'Delete');
+    const del = h('button', { type: 'button', 'data-operator': true, title: 'delete this session (operator)', 'aria-label': `delete session ${id.slice(0, 8)}` }, 'Delete');
     const err = h('span', { class: 'error-text', role: 'alert' });
     del.addEventListener('click', async () => {
       if (!confirm(`Delete session ${id.slice(0, 8)} and all its samples?`)) return;

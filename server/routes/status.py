@@ -19,12 +19,13 @@ def health() -> dict[str, Any]:
 
 
 @router.get("/api/status", summary="E-stop, running experiments and their loop timing")
-def status(manager: Manager, _: Viewer) -> dict[str, Any]:
+def status(manager: Manager, who: Viewer) -> dict[str, Any]:
     """Per running experiment, ``loop`` holds ``rate_hz`` (measured over the last
     ≤ 5 s), ``period_error_p99_us`` (|actual − nominal period|), ``overruns``
     (cycles whose work ended after the next deadline), ``cycles``,
     ``stale_cycles`` (no fresh driver data), the scheduling ``policy`` granted
-    and a ``warning`` when it is not real-time."""
+    and a ``warning`` when it is not real-time. ``role`` is the caller's
+    (``operator`` or ``viewer``): the dashboard disables what a viewer may not do."""
     exps = []
     warnings: list[str] = []
     for e in manager.running():
@@ -35,5 +36,5 @@ def status(manager: Manager, _: Viewer) -> dict[str, Any]:
         exps.append({"id": e.id, "rig": e.rig_name, "kind": e.kind, "driver": e.driver,
                      "controller": e.controller_name, "state": e.state, "session_id": e.session_id,
                      "setpoint": e.setpoint, "loop": loop})
-    return {"version": __version__, "estop": manager.estop, "experiments": exps, "warnings": warnings,
+    return {"version": __version__, "role": who.role, "estop": manager.estop, "experiments": exps, "warnings": warnings,
             "max_experiments": manager.settings.loop.max_experiments}

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from e2ehelp import ARTIFACTS, OPERATOR, VIEWER  # noqa: F401 (tests import them from e2ehelp)
+from e2ehelp import ARTIFACTS, OPERATOR, VIEWER, shot  # noqa: F401 (tests import them from e2ehelp)
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -137,6 +137,45 @@ def test_import_analyse_switch_the_hidden_effect_on(server, page, hidden_csv, st
     page.set_viewport_size({"width": 1440, "height": 1000})
 
 
+def test_one_cursor_for_curves_residuals_and_the_3d_ghost(server, page, state):
+    """Click a curve: the cursor is on every curve and the residual in time; the arrow key steps it by
+    one sample (1/rate); the 3D view is asked to draw the session at that very time, paused; a zoom
+    dragged on one curve zooms the residual's time axis too."""
+    sid = state.get("sid")
+    if sid is None:
+        pytest.skip("needs the imported session of the first test")
+    page.goto(server.url(f"/#/analysis/{sid}", OPERATOR))
+    wait_until(lambda: (snapshot(page) or {}).get("fit") is not None, timeout=60, what="the stored analysis drawn")
+    first = page.locator(".analysis-curves .plot").first
+    over = first.locator(".u-over")
+    box = over.bounding_box()
+    over.click(position={"x": box["width"] * 0.5, "y": 30})
+    s = snapshot(page)
+    t = s["cursor"]
+    assert t is not None and s["playback"]["t"] == pytest.approx(t) and s["playback"]["paused"]
+    shown = page.evaluate("""() => [...document.querySelectorAll('.analysis-curves .plot-cursor, [data-plot=residual-time] .plot-cursor')]
+        .map((e) => e.hidden ? null : e.getBoundingClientRect().left)""")
+    assert len(shown) == 6 and None not in shown and max(shown) - min(shown) < 1.0, shown
+    page.keyboard.press("ArrowRight")
+    t2 = snapshot(page)["cursor"]
+    assert t2 == pytest.approx(t + 0.001, abs=1e-9)                     # one sample at 1 kHz
+    fol = wait_until(lambda: (f := server.view3d()["follow"]) and f["session"] == sid
+                     and abs(f["position"] - t2) < 1e-9 and f, what="the 3D view at the cursor's time")
+    assert fol["paused"] is True
+
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(box["x"] + 0.2 * box["width"], y)
+    page.mouse.down()
+    page.mouse.move(box["x"] + 0.3 * box["width"], y)
+    page.mouse.move(box["x"] + 0.4 * box["width"], y)
+    page.mouse.up()
+    zoom = snapshot(page)["zoom"]
+    assert zoom is not None
+    xs = page.evaluate("""() => [...window.armlab.analysis.link.plots].map((p) => [p.u.scales.x.min, p.u.scales.x.max])""")
+    assert len(xs) == 6 and all(x == pytest.approx(zoom) for x in xs)
+    shot(page, "analysis-cursor", full_page=False)
+
+
 def test_guided_experiment_from_a_suspect(server, page, state):
     sid = state.get("sid")
     if sid is None:

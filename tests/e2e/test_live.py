@@ -112,14 +112,51 @@ def test_estop_button_is_first_in_tab_order_and_works(server, page):
     assert server.ok("GET", f"/api/experiments/{exp['id']}")["end_reason"] == "estop"
 
 
-def test_viewer_token_refusal_is_shown_in_words(server, page):
+def test_viewer_sees_operator_controls_disabled_with_the_reason(server, page):
+    """The viewer's page: every operator control disabled, its tooltip and a note beside it saying why;
+    the E-stop refused in words (not sent: the policy of docs/dashboard.md), the run goes on; the
+    server refuses the same requests (403) whatever the page shows."""
     from e2ehelp import VIEWER
 
-    page.goto(server.url("/", VIEWER))
+    exp = server.ok("POST", "/api/experiments", json={"rig": "flexarm-default", "controller": "pd"})
+    page.goto(server.url("/", VIEWER), wait_until="domcontentloaded")    # not the 3D frame's load: slow on a busy VM
+    page.wait_for_selector("body[data-role=viewer]")
+    page.wait_for_selector("#exp-state[data-state=running]", timeout=90000)
+    page.wait_for_selector("#gains-apply", state="attached")
+    for sel in ("#start", "#stop", "#sp-apply", "#sp-theta", "#sp-duration", "#gains-apply", "#gains-json", "#latch-reset"):
+        el = page.locator(sel)
+        assert el.is_disabled(), sel
+        assert "needs the operator token" in el.get_attribute("title").lower(), sel
+    for sel in ("#start", "#stop", "#sp-apply", "#gains-apply"):
+        assert page.locator(f"{sel} + .role-note").inner_text() == "needs the operator token", sel
+    # the page re-enabling a control (a status poll, a new experiment) does not undo it
+    page.evaluate("document.getElementById('sp-apply').disabled = false")
+    page.wait_for_function("document.getElementById('sp-apply').disabled === true")
+    assert "viewer token" in page.inner_text("#role-banner")
+
+    page.click("#estop")
+    msg = page.locator("#estop-viewer")
+    msg.wait_for(state="visible")
+    assert "needs the operator token" in msg.inner_text() and "hardware E-stop" in msg.inner_text()
+    assert "FAILED" not in page.inner_text("#toast")
+    page.keyboard.press("Escape")
+    assert server.ok("GET", f"/api/experiments/{exp['id']}")["state"] == "running"    # not stopped by a viewer
+    assert server.rest("POST", "/api/estop", token=VIEWER).status_code == 403         # the server agrees
+    assert server.rest("POST", "/api/experiments", token=VIEWER,
+                       json={"rig": "flexarm-default", "controller": "pd"}).status_code == 403
+
+    page.goto(server.url("/#/sessions", VIEWER), wait_until="domcontentloaded")
+    page.wait_for_selector("#imp-submit")
+    assert page.locator("#imp-submit").is_disabled()
+    shot(page, "viewer-sessions", full_page=False)
+
+
+def test_operator_sees_the_controls_enabled(server, page):
+    page.goto(server.url("/", OPERATOR), wait_until="domcontentloaded")
+    page.wait_for_selector("body[data-role=operator]")
     page.wait_for_selector("#rig option", state="attached")
-    page.click("#start")
-    page.wait_for_selector("#exp-error:not(:empty)")
-    assert "operator token" in page.inner_text("#exp-error")
+    assert not page.locator("#start").is_disabled()
+    assert page.locator(".role-note").count() == 0 and page.locator("#role-banner").is_hidden()
 
 
 def test_esc_inside_the_3d_view_stops_the_run(server, page):
