@@ -2,11 +2,13 @@
 // apply new gains or design from weights; a refused set shows the server's reason.
 
 import { h, showError, clearError } from './feedback.js';
+import { CHANNELS } from './physics.js';
 
 const GAIN_KEYS = ['K', 'L', 'kp', 'kd', 'ki'];
 const WEIGHT_KEYS = ['Q', 'R', 'bandwidth', 'damping', 'integral_ratio', 'Qo', 'Ro', 'QN', 'RN', 'S', 'horizon', 'torque_noise'];
 const LQG = new Set(['lqr', 'lqr-kalman', 'lqr-finite']);
-const PRETTY = { theta: 'θ', q1: 'q₁', q2: 'q₂', theta_dot: 'θ̇', q1_dot: 'q̇₁', q2_dot: 'q̇₂', theta1: 'θ₁', theta2: 'θ₂', d3: 'd₃' };
+/** State names as symbols, from the one label table (physics.js). */
+const PRETTY = new Proxy({}, { get: (_, k) => (typeof k === 'string' && CHANNELS[k] ? CHANNELS[k].symbol : undefined) });
 
 export class GainsPanel {
   /** @param {HTMLElement} parent @param {import('../app.js').AppContext} ctx */
@@ -115,17 +117,20 @@ export class GainsPanel {
   }
 }
 
-function diagIfDiagonal(M) {
+/** A square weight as its diagonal when it is exactly diagonal (the server takes either). */
+export function diagIfDiagonal(M) {
   if (!Array.isArray(M) || !Array.isArray(M[0])) return M;
-  const off = M.some((row, i) => row.some((v, j) => i !== j && Math.abs(v) > 1e-12 * Math.abs(M[i][i] || 1)));
+  const off = M.some((row, i) => row.some((v, j) => i !== j && v !== 0));
   return off ? M : M.map((row, i) => row[i]);
 }
 
-function compactJson(obj) {
-  const num = (v) => (typeof v === 'number' ? Number(v.toPrecision(6)) : v);
-  const fix = (v) => (Array.isArray(v) ? v.map(fix) : num(v));
-  const fixed = Object.fromEntries(Object.entries(obj).map(([k, v]) => [k, fix(v)]));
-  return JSON.stringify(fixed, null, 1)
+/**
+ * JSON on few lines, numbers at full precision: JSON.stringify writes the shortest decimal that
+ * reads back as the same double, so the form's pre-filled weights are the server's exactly (rounded
+ * to 6 digits, a positive semidefinite Q with a small eigenvalue is no longer semidefinite).
+ */
+export function compactJson(obj) {
+  return JSON.stringify(obj, null, 1)
     .replace(/\[\s+([^[\]]*?)\s+\]/g, (m, inner) => `[${inner.replace(/\s+/g, ' ')}]`);
 }
 

@@ -4,6 +4,7 @@
 
 import { h } from './feedback.js';
 import { XYPlot } from './xyplot.js';
+import { DAMPING_RELATION, term } from './glossary.js';
 import { BodePlot } from './bode.js';
 import { spectrumPlot, decayPlots, shapePlots, channelLabel, fmt, pct, sub } from './spectrum.js';
 
@@ -63,6 +64,7 @@ export class IdResult {
     this.el.append(spec);
     this.plots.push(spectrumPlot(spec, fr));
     const modes = fr.modes || [];
+    this.el.append(h('p', { class: 'help damping-relation' }, term('zeta', 'ζ'), ' ', DAMPING_RELATION, ' ', term('mac', 'MAC'), ': how alike the measured and the model\'s mode shapes are.'));
     this.el.append(table('modes-table', 'Identified modes: the fit over all gauges (headline), then the peak, half-power and logarithmic-decrement estimates',
       ['mode', 'f fit (Hz)', 'model f (Hz)', 'error', 'ζ fit', 'ζ half-power', 'ζ log decrement (95 %)', 'f peak (Hz)', 'SNR (dB)'],
       modes.map((m) => [`${m.index}${m.model_mode != null ? ` (model ${m.model_mode})` : ''}`,

@@ -25,12 +25,18 @@ export const CHANNELS = {
   theta2_dot: { symbol: 'θ̇₂', name: 'joint 2 rate', unit: 'rad/s', scale: 1 },
   d3_dot: { symbol: 'ḋ₃', name: 'quill speed', unit: 'mm/s', scale: 1000 },
   torque: { symbol: 'τ', name: 'hub torque command', unit: 'N m', scale: 1 },
+  q1: { symbol: 'q₁', name: 'mode 1 (from the strains)', unit: 'mm', scale: 1000 },
+  q2: { symbol: 'q₂', name: 'mode 2 (from the strains)', unit: 'mm', scale: 1000 },
+  q1_dot: { symbol: 'q̇₁', name: 'mode 1 rate', unit: 'mm/s', scale: 1000 },
+  q2_dot: { symbol: 'q̇₂', name: 'mode 2 rate', unit: 'mm/s', scale: 1000 },
+  theta_hat: { symbol: 'θ̂', name: 'hub angle estimate', unit: 'rad', scale: 1 },
+  setpoint: { symbol: 'θ_ref', name: 'hub-angle setpoint', unit: 'rad', scale: 1 },
   tau1: { symbol: 'τ₁', name: 'joint 1 torque', unit: 'N m', scale: 1 },
   tau2: { symbol: 'τ₂', name: 'joint 2 torque', unit: 'N m', scale: 1 },
   f3: { symbol: 'f₃', name: 'quill force', unit: 'N', scale: 1 },
 };
 
-/** @param {string} c */
+/** The one table of channel labels: every page names a channel through this (no raw ids in the UI). @param {string} c */
 export function channel(c) {
   return CHANNELS[c] ?? { symbol: c, name: c, unit: '?', scale: 1 };
 }

@@ -2,6 +2,7 @@
 // identified peaks, the decay lines behind the logarithmic decrement, and the measured mode
 // shapes (curvature at the gauges, ± sd) over the model's (docs/identify.md, "free").
 
+import { channel } from './physics.js';
 import { XYPlot } from './xyplot.js';
 
 export const GAUGE_COLORS = ['#1f5fbf', '#d9480f', '#1a8a3a', '#7b2cbf', '#5c6b7a', '#a61e4d'];
@@ -11,10 +12,11 @@ export function sub(n) {
   return String(n).replace(/\d/g, (d) => '₀₁₂₃₄₅₆₇₈₉'[Number(d)]);
 }
 
-/** "eps2" → "ε₂ (gauge 2)" */
+/** "eps2" → "ε₂ (strain at gauge 2)", from the one label table (physics.js) */
 export function channelLabel(name) {
-  const m = /^eps(\d+)$/.exec(name);
-  return m ? `ε${sub(m[1])} (gauge ${m[1]})` : name === 'theta_dot' ? 'θ̇ (tachometer)' : name === 'theta_rate' ? 'Δθ/h (encoder)' : name;
+  if (name === 'theta_rate') return 'Δθ/h (hub rate from the encoder)';
+  const c = channel(name);
+  return c.name === name ? name : `${c.symbol} (${c.name})`;
 }
 
 /**

@@ -21,6 +21,7 @@ import { ModeShapePanel } from '../components/modeshapes.js';
 import { View3D } from '../components/view3d.js';
 import { channel, describeParam, effectName, paramInfo, pct } from '../components/physics.js';
 import { Playback } from '../components/playback.js';
+import { DAMPING_RELATION, explainText, term } from '../components/glossary.js';
 import { TimeLink } from '../components/plot.js';
 
 export const title = 'Analysis';
@@ -167,8 +168,8 @@ class AnalysisPage {
         h('div', {}, ...this.verdictText(result)),
         this.laddersBox),
       this.fitTable,
-      h('p', { class: 'help' }, `Fit % = 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) of the model's ${result.model.metric}, as MATLAB's compare; 100 % predicts every sample. `
-        + `Nominal model: ${result.model.nominal ?? result.rig}.`));
+      h('p', { class: 'help', id: 'fit-help' }, term('nrmse', 'Fit %'), ` = 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) of the model's ${result.model.metric}, as MATLAB's compare; 100 % predicts every sample. `,
+        'Nominal model: ', ...explainText(result.model.nominal ?? result.rig), '.'));
 
     this.switchErr = h('p', { id: 'switch-error', class: 'error-text', role: 'alert' });
     this.candList = h('ol', { class: 'candidates', id: 'candidates' });
@@ -288,6 +289,7 @@ class AnalysisPage {
         Object.entries(c.params).map(([p, v]) => describeParam(c.effect, p, v, c.uncertainty?.[p])).join(', '),
         h('span', { class: 'muted' }, ` (${c.fitted === 'full' ? 'full fit, ± one standard deviation' : c.fitted}). ${capital(c.physics)}.`)),
       h('p', { class: 'cand-explanation' }, c.explanation),
+      c.effect === 'modal_damping' ? h('p', { class: 'help damping-relation' }, term('zeta', 'ζ'), ' ', DAMPING_RELATION) : null,
       h('details', { class: 'cand-params' }, h('summary', {}, 'Try other values (spec §3 units)'),
         h('div', { class: 'grid3' }, ...paramInputs.flat())),
       err,

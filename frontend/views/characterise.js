@@ -10,6 +10,7 @@ import { identifySession, rigVersions, thesisShapes } from '../api.js';
 import { IdResult } from '../components/idresults.js';
 import { RigFilePanel } from '../components/rigdiff.js';
 import { ThesisShapes } from '../components/thesis.js';
+import { term } from '../components/glossary.js';
 import { EXPERIMENTS, runProcedure } from '../components/procedures.js';
 
 export const title = 'Characterise';
@@ -115,7 +116,7 @@ class CharacterisePage {
       h('section', { class: 'panel', 'aria-labelledby': 'cz-res-h' }, h('h2', { id: 'cz-res-h' }, '3 · Results'), this.resultsBox),
       h('section', { class: 'panel', 'aria-labelledby': 'cz-rigfile-h' }, h('h2', { id: 'cz-rigfile-h' }, '4 · The rig file'), this.rigBox),
       h('section', { class: 'panel', 'aria-labelledby': 'cz-thesis-h' }, h('h2', { id: 'cz-thesis-h' }, 'The thesis\'s measured mode shapes (25 trials)'),
-        h('p', { class: 'help' }, 'Seed 001 appendix B: each mode\'s deflection at three points, 25 trials, normalised to point 3; the mean and spread per point '
+        h('p', { class: 'help' }, 'Measured in the thesis (', term('seed001', 'seed 001'), ', appendix B): each mode\'s deflection at three points, 25 trials, normalised to point 3; the mean and spread per point '
           + 'beside the thesis\'s theory and this rig\'s model at the same ξ = x/L. These are the thesis\'s arms, not the one on the bench.'),
         this.thesisBox, this.thesisErr)));
     this.rigPanel = new RigFilePanel(this.rigBox, ctx);

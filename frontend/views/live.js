@@ -67,8 +67,11 @@ class LivePage {
     this.spBtn = h('button', { type: 'submit', id: 'sp-apply', 'data-operator': true }, 'Move');
     this.spErr = h('p', { id: 'sp-error', class: 'error-text', role: 'alert' });
     this.spInfo = h('p', { id: 'sp-info', class: 'muted', 'aria-live': 'polite' });
+    this.toolNow = h('p', { id: 'sp-tool-now', class: 'muted', hidden: true });
+    this.joints = null;           // the SCARA's newest [θ₁, θ₂, d₃] (rad, rad, m) from the stream
+    this.links = null;            // its link lengths a₁, a₂ (m), GET /api/view3d/geometry
     this.spForm = h('form', { class: 'sp-form', novalidate: true },
-      this.spModeBox, this.spFields,
+      this.spModeBox, this.spFields, this.toolNow,
       h('div', { class: 'grid3' },
         h('label', { for: 'sp-duration' }, 'Duration'), this.duration, h('span', { class: 'unit' }, 's')),
       h('p', { id: 'sp-duration-help', class: 'help' }, 'Empty: the quickest smooth move within the torque budget; 0: a step.'),
@@ -165,8 +168,40 @@ class LivePage {
         h('input', { id, name, type: 'number', step: 'any', required: true, 'data-operator': true, 'aria-describedby': `${id}-lim sp-error` }),
         h('span', { class: 'unit', id: `${id}-lim` }, `${unit} · ${limits}`)];
     })));
+    this.toolNow.hidden = !(rig.kind === 'scara' && this.spMode === 'tool');
+    if (rig.kind === 'scara') this.loadLinks(rig.name);
+    this.showTool(true);
     const durLim = lim.duration;
     this.duration.title = durLim ? `${durLim[0]} … ${durLim[1]} s` : '';
+  }
+
+  async loadLinks(name) {
+    if (this.links?.rig === name) return;
+    try {
+      const g = await this.api.get(`/api/view3d/geometry?rig=${encodeURIComponent(name)}`);
+      this.links = { rig: name, a: g.link_lengths };
+      this.showTool(true);
+    } catch { this.links = null; }
+  }
+
+  /**
+   * The tool position now, p = [a₁c₁ + a₂c₁₂, a₁s₁ + a₂s₁₂, d₃] (physics-notes §5, (5.1)), written
+   * under the x, y, z fields; with `fill`, empty fields get it (a straight line starts from there).
+   */
+  showTool(fill = false) {
+    if (this.toolNow.hidden) return;
+    const q = this.joints;
+    const a = this.links?.a;
+    if (!q || !a) { this.toolNow.textContent = 'tool now: – (no experiment streaming)'; return; }
+    const p = [a[0] * Math.cos(q[0]) + a[1] * Math.cos(q[0] + q[1]), a[0] * Math.sin(q[0]) + a[1] * Math.sin(q[0] + q[1]), q[2]];
+    this.toolNow.dataset.xyz = JSON.stringify(p);
+    this.toolNow.textContent = `tool now: x = ${p[0].toFixed(4)} m, y = ${p[1].toFixed(4)} m, z = ${p[2].toFixed(4)} m`;
+    if (fill) {
+      ['x', 'y', 'z'].forEach((k, i) => {
+        const f = this.spForm.querySelector(`[name="${k}"]`);
+        if (f && f.value === '') f.value = p[i].toFixed(4);
+      });
+    }
   }
 
   setRunningUi(running) {
@@ -219,7 +254,17 @@ class LivePage {
     this.makeCharts(exp.kind, rig);
     this.showExperiment(exp);
     this.stream = this.api.stream({ experiment: exp.id, channels: plotChannels(exp.kind) }, {
-      telemetry: (m) => this.charts.push(m.samples),
+      telemetry: (m) => {
+        this.charts.push(m.samples);
+        const c = m.samples;
+        if (exp.kind === 'scara' && c.theta1?.length) {
+          const i = c.theta1.length - 1;
+          const first = !this.joints;
+          this.joints = [c.theta1[i], c.theta2[i], c.d3[i]];
+          const now = performance.now();
+          if (first || now - (this._toolShown ?? 0) > 250) { this._toolShown = now; this.showTool(first); }
+        }
+      },
       event: (m) => { if (m.kind === 'setpoint') this.spInfo.textContent = `setpoint in force: ${describeSetpoint(m.payload)}`; },
       end: (m) => { this.exp = { ...this.exp, state: 'stopped', end_reason: m.reason, end_detail: m.detail }; this.showExperiment(this.exp); this.refreshExperiment(); },
       error: (d) => showError(this.expErr, new Error(d)),

@@ -155,3 +155,20 @@ def test_a_gap_is_drawn_as_a_gap(plots):
     assert None in data
     assert line_pixels(page, "s", 1.5) > 0 and line_pixels(page, "s", 6.5) > 0
     assert line_pixels(page, "s", 4.0) == 0
+
+
+def test_the_weights_form_round_trips_at_full_precision(plots):
+    """A positive semidefinite Q with a near-zero eigenvalue: rounded to 6 digits (the old pre-fill) it
+    is indefinite (numpy's eigvalsh says so); the form's text reads back as exactly the same doubles."""
+    rng = np.random.default_rng(7)
+    m = rng.normal(size=(4, 3)) * np.array([1.0, 0.37, 1e-3])
+    q = m @ m.T                                                       # rank 3: one eigenvalue 0
+    q = (q + q.T) / 2
+    rounded = np.array([[float(f"{v:.6g}") for v in row] for row in q])
+    assert np.linalg.eigvalsh(rounded).min() < -1e-12                 # why rounding was refused
+    back = json.loads(plots.evaluate("""async (q) => {
+        const g = await import('/components/gains.js');
+        return JSON.stringify(JSON.parse(g.compactJson({ Q: g.diagIfDiagonal(q), R: 0.1 })));
+    }""", q.tolist()))
+    assert np.array_equal(np.array(back["Q"]), q) and back["R"] == 0.1
+    assert np.linalg.eigvalsh(np.array(back["Q"])).min() >= -1e-12 * np.abs(q).max()
