@@ -11,15 +11,21 @@ sliding window:
   1…``LAGS`` against the 99 % band ±2.58/√W of a white sequence.
 
 The sensor noise is estimated from the first seconds of the run (other rigs
-have other sensors), never below the rig's quantisation. When ``CONSECUTIVE``
-windows in a row fail, the page says so plainly and offers to analyse the run
-so far. The SCARA, whose state is measured, is checked on its one-step
+have other sensors), never below the rig's quantisation. The flag has
+hysteresis (:func:`update_flag`, a pure function): it is raised after
+``Hysteresis.raise_after`` windows in a row in excess (mean NIS above
+``NIS_RATIO`` n_y, or more than ``WHITE_FRACTION`` of the autocorrelations
+outside the band), and cleared only after ``clear_after`` windows in a row
+clearly inside (below the lower thresholds ``clear_ratio``/``clear_white``): a
+run on the edge neither flickers nor says "all well" while most windows
+exceed. Then the page says so plainly and offers to analyse the run so far. The SCARA, whose state is measured, is checked on its one-step
 prediction error instead of a filter's innovation.
 """
 
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -32,7 +38,56 @@ WARMUP_S = 2.0      # noise estimate, then the filter settles
 LAGS = 20
 NIS_RATIO = 3.0     # mean NIS above 3 n_y: innovations far larger than the noise explains
 WHITE_FRACTION = 0.25
-CONSECUTIVE = 3
+CONSECUTIVE = 3     # windows in a row in excess before the flag is raised
+
+
+@dataclass(frozen=True)
+class Hysteresis:
+    """Thresholds of the monitor's flag (windows of ``WINDOW_S`` every ``STEP_S``).
+
+    A window is *in excess* when ``nis_ratio > raise_ratio`` or ``white > raise_white``,
+    *clear* when ``nis_ratio < clear_ratio`` and ``white < clear_white`` (the margin), else
+    neither. nis_ratio: mean normalised innovation squared over n_y (1 for a right model);
+    white: fraction of the autocorrelations at lags 1…LAGS outside the 99 % band (≈ 0.01).
+    """
+
+    raise_ratio: float = NIS_RATIO
+    clear_ratio: float = 2.0
+    raise_white: float = WHITE_FRACTION
+    clear_white: float = 0.15
+    raise_after: int = CONSECUTIVE     # 1.5 s of sustained excess
+    clear_after: int = 6               # 3 s clearly within the noise
+
+    def __post_init__(self) -> None:
+        if not (0 < self.clear_ratio <= self.raise_ratio):
+            raise ValueError(f"clear_ratio = {self.clear_ratio}: must be in (0, raise_ratio = {self.raise_ratio}]")
+        if not (0 < self.clear_white <= self.raise_white):
+            raise ValueError(f"clear_white = {self.clear_white}: must be in (0, raise_white = {self.raise_white}]")
+        if self.raise_after < 1 or self.clear_after < 1:
+            raise ValueError(f"raise_after = {self.raise_after}, clear_after = {self.clear_after}: must be ≥ 1")
+
+
+@dataclass(frozen=True)
+class FlagState:
+    """The flag and its two streaks (windows in a row in excess / clear)."""
+
+    flagged: bool = False
+    excess: int = 0
+    clear: int = 0
+
+
+def update_flag(state: FlagState, nis_ratio: float, white: float, h: Hysteresis = Hysteresis()) -> FlagState:
+    """The flag after one more window (pure): raised after ``h.raise_after`` windows in excess in a row,
+    cleared after ``h.clear_after`` clear windows in a row; a window in between (above the clear margin,
+    not in excess) breaks both streaks and keeps the flag as it is."""
+    excess = nis_ratio > h.raise_ratio or white > h.raise_white
+    clear = nis_ratio < h.clear_ratio and white < h.clear_white
+    st = replace(state, excess=state.excess + 1 if excess else 0, clear=state.clear + 1 if clear else 0)
+    if not st.flagged and st.excess >= h.raise_after:
+        return replace(st, flagged=True)
+    if st.flagged and st.clear >= h.clear_after:
+        return replace(st, flagged=False)
+    return st
 
 
 class ModelMonitor:
@@ -64,6 +119,8 @@ class ModelMonitor:
         self.warm_rows: list[np.ndarray] = []
         self.ready = False
         self.checked = self.flagged = self.streak = 0
+        self.flag = FlagState()
+        self.was_flagged = False          # the flag was up at some time during the run
         self.state = "warming up"
         self.last: dict[str, Any] = {}
         self._prev_y = None
@@ -184,20 +241,22 @@ class ModelMonitor:
         per = (z**2).mean(axis=0)
         bad = ratio > NIS_RATIO or frac > WHITE_FRACTION
         self.checked += 1
-        self.flagged += int(bad)
-        self.streak = self.streak + 1 if bad else 0
+        self.flagged += int(bad)          # windows in excess, flag or not
+        self.flag = update_flag(self.flag, ratio, frac)
+        self.streak = self.flag.excess
+        self.was_flagged = self.was_flagged or self.flag.flagged
         order = np.argsort(-per)
         self.last = {"nis_ratio": round(ratio, 3), "autocorr_outside_band": round(frac, 3),
                      "channels": {c: {"power_ratio": round(float(p), 3), "max_autocorr": round(float(w), 3)}
                                   for c, p, w in zip(self.names, per, worst)},
                      "worst": [self.names[i] for i in order[:2]]}
-        self.state = "missing-physics" if self.streak >= CONSECUTIVE else "watching"
+        self.state = "missing-physics" if self.flag.flagged else "watching"
 
     def on_event(self, t: float | None, kind: str, payload: Any) -> None:
         pass
 
     def on_end(self, reason: str, detail: str) -> None:
-        if self.state != "missing-physics":
+        if not self.flag.flagged:
             self.state = "ended"
 
     # ------------------------------------------------------------------ view
@@ -207,6 +266,15 @@ class ModelMonitor:
             "watching": "The nominal model explains the measurements: innovations look like sensor noise.",
             "ended": "The run has ended; the model explained it within the noise.",
         }.get(self.state)
+        share = self.flagged / self.checked if self.checked else 0.0
+        if self.state == "watching" and (self.was_flagged or share > 0.25):
+            msg = (f"Within the noise now, but {self.flagged} of {self.checked} windows so far exceeded it"
+                   + (" and the model was flagged earlier in the run" if self.was_flagged else "")
+                   + ": the model may be missing something; analyse the run so far to find out.")
+        elif self.state == "ended" and (self.was_flagged or share > 0.25):
+            msg = (f"The run has ended; {self.flagged} of {self.checked} windows exceeded the noise"
+                   + (" and the model was flagged during the run" if self.was_flagged else "")
+                   + ": analyse it to find out what the model misses.")
         if self.state == "missing-physics":
             last = self.last
             msg = (f"The model is missing something: over the last {WINDOW_S:g} s the model's one-step errors are "
@@ -216,6 +284,8 @@ class ModelMonitor:
                    + f"; worst in {', '.join(last['worst'])}. Analyse the run so far to find out what.")
         return {"state": self.state, "message": msg, "windows_checked": self.checked,
                 "windows_flagged": self.flagged, "consecutive": self.streak, "window_s": WINDOW_S,
+                "flag": {"flagged": self.flag.flagged, "excess_streak": self.flag.excess,
+                         "clear_streak": self.flag.clear, "was_flagged": self.was_flagged},
                 "noise_std": dict(zip(self.names, map(float, getattr(self, "sigma", np.zeros(len(self.names)))))),
                 "last": self.last, "session_id": getattr(self.exp, "session_id", None)}
 

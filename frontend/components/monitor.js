@@ -75,7 +75,8 @@ export class MonitorBanner {
     this.title.textContent = TITLES[state] ?? `Model monitor: ${state}.`;
     this.message.textContent = m.message ?? '';
     this.counts.textContent = m.windows_checked
-      ? `${m.windows_flagged} of ${m.windows_checked} windows of ${m.window_s} s flagged.` : '';
+      ? `${m.windows_flagged} of ${m.windows_checked} windows of ${m.window_s} s exceeded the noise`
+        + `${m.flag ? (m.flag.flagged ? ' (flagged: it clears after a sustained quiet)' : ' (the flag needs a sustained excess)') : ''}.` : '';
     const sid = m.session_id ?? this.exp?.session_id;
     this.btn.hidden = !sid || state === 'off';
     this.btn.className = state === 'missing-physics' ? 'primary' : '';
