@@ -5,7 +5,7 @@
 
 import { h, showError, clearError, progressBar } from './feedback.js';
 import { guidedProgrammes, programmeStatus, startProgramme } from '../api.js';
-import { effectName } from './physics.js';
+import { describeParam, effectName } from './physics.js';
 
 const EVERY_MS = 1000;
 
@@ -14,9 +14,13 @@ export class GuidedRunner {
    * @param {HTMLElement} parent where the settings and the progress go
    * @param {import('../app.js').AppContext} ctx
    * @param {string} rig the rig the programmes run on
+   * @param {(effect: string) => Record<string, any> | null} [fitted] the analysis's fitted parameters of an effect:
+   *        on the simulator the guided run carries the suspected effect at these values unless the user unticks it
    */
-  constructor(parent, ctx, rig) {
+  constructor(parent, ctx, rig, fitted = () => null) {
     this.ctx = ctx;
+    this.fitted = fitted;
+    this.carry = new Map();        // effect → its "carry it" checkbox
     this.rig = rig;
     this.programmes = [];
     this.run = null;
@@ -71,7 +75,32 @@ export class GuidedRunner {
     btn.addEventListener('click', () => this.start(effect, btn, err));
     this.buttons.push(btn);
     if (this.running()) btn.disabled = true;
-    return h('div', { class: 'guided-offer' }, btn, h('p', { class: 'help' }, p.why), err);
+    const spec = this.effectSpec(effect);
+    let carryBox = null;
+    if (spec) {
+      const id = `guided-carry-${effect}`;
+      const box = h('input', { type: 'checkbox', id, name: 'carry', checked: true, dataset: { effect } });
+      this.carry.set(effect, box);
+      carryBox = h('div', { class: 'check guided-carry' }, box, h('label', { for: id },
+        `on the simulator, run it with ${effectName(effect).toLowerCase()} at the fitted value (${spec.words})`));
+    }
+    return h('div', { class: 'guided-offer' }, btn, carryBox, h('p', { class: 'help' }, p.why), err);
+  }
+
+  /**
+   * The effect at its fitted value as the simulator's effect string ("hub_coulomb_friction:torque=0.0500…")
+   * and in words; null when not fitted or a parameter is not a number.
+   */
+  effectSpec(effect) {
+    const params = this.fitted(effect);
+    if (!params || !Object.keys(params).length) return null;
+    const entries = Object.entries(params);
+    const ok = (v) => typeof v === 'number' && Number.isFinite(v);
+    if (entries.some(([, v]) => !(ok(v) || (Array.isArray(v) && v.length && v.every(ok))))) return null;
+    // lists as a;b;c (plant.effects.parse_effect); numbers at full precision
+    return { text: `${effect}:${entries.map(([k, v]) => `${k}=${Array.isArray(v) ? v.join(';') : v}`).join(',')}`,
+      words: entries.map(([k, v]) => describeParam(effect, k, v)).join(', ') };
+  }
   }
 
   running() { return !!this.run && ['running', 'analysing'].includes(this.run.state); }
@@ -81,8 +110,16 @@ export class GuidedRunner {
     const body = { rig: this.rig, effect, driver: this.driver.value };
     const ts = Number(this.scale.value);
     if (this.scale.value !== '' && ts !== 1) body.time_scale = ts;
+    this.carried = null;
     if (body.driver === 'sim') {
-      const fx = this.effects.value.split(',').map((s) => s.trim()).filter(Boolean);
+      // the field's effects are comma-separated; an effect's own parameters follow its colon
+      const fx = splitEffects(this.effects.value);
+      const spec = this.effectSpec(effect);
+      const carry = this.carry.get(effect);
+      if (spec && carry?.checked && !fx.some((f) => f.split(':')[0] === effect)) {
+        fx.push(spec.text);
+        this.carried = { on: true, words: spec.words };
+      } else if (spec && carry && !carry.checked) this.carried = { on: false };
       body.driver_options = fx.length ? { effects: fx } : {};
     }
     for (const b of this.buttons) b.disabled = true;
@@ -107,7 +144,10 @@ export class GuidedRunner {
     this.err = h('p', { class: 'error-text', role: 'alert' });
     this.bar = progressBar(this.status, `“${run.programme.title}”`);
     this.bar.el.id = 'guided-progress';
-    this.status.append(h('h3', {}, `Running “${run.programme.title}” for ${effectName(effect)}`), this.statusText, this.links, this.err);
+    const carried = this.carried == null ? null : h('p', { class: 'help', id: 'guided-carried', dataset: { carried: String(this.carried.on) } },
+      this.carried.on ? `The simulator carries the suspected effect at its fitted value: ${this.carried.words}.`
+        : 'The simulator runs without the suspected effect (you unticked it): the analysis should find nothing of it.');
+    this.status.append(h('h3', {}, `Running “${run.programme.title}” for ${effectName(effect)}`), carried, this.statusText, this.links, this.err);
     this.links.append(h('a', { class: 'button', href: '#/live' }, 'Watch it on the live page'));
     this.render(run);
     this.timer = setInterval(() => this.poll(), EVERY_MS);
@@ -151,4 +191,14 @@ export class GuidedRunner {
   }
 
   destroy() { clearInterval(this.timer); this.el.remove(); }
+}
+
+/** "a:x=1,y=2, b:z=3" → ["a:x=1,y=2", "b:z=3"]: a comma starts a new effect only before an id with a colon or none. */
+function splitEffects(text) {
+  const out = [];
+  for (const part of text.split(',').map((x) => x.trim()).filter(Boolean)) {
+    if (out.length && /^[^:=]+=/.test(part) && out[out.length - 1].includes(':')) out[out.length - 1] += `,${part}`;
+    else out.push(part);
+  }
+  return out;
 }

@@ -53,6 +53,7 @@ export class View3D {
     parent.append(this.el);
     this.frame.addEventListener('load', () => {
       try { ctx.armEstopKey(this.frame.contentWindow); } catch { /* not same-origin: the button still works */ }
+      try { dismissOnce(this.frame.contentDocument); } catch { /* not same-origin */ }
     });
     this.slider.addEventListener('input', () => { this.value.textContent = `× ${this.slider.value}`; });
     this.slider.addEventListener('change', () => this.send({ exaggeration: Number(this.slider.value) }));
@@ -136,6 +137,35 @@ export class View3D {
     this.ws.close();
     this.el.remove();
   }
+}
+
+const NOTICE_KEY = 'armlab_webgl_notice_seen';
+const NOTICE_CLOSE = '.mantine-Notification-closeButton, .mantine-Notification-root button, [class*=Notification] button[aria-label]';
+
+/**
+ * viser's notice about software WebGL covers the scene on every page load. Shown once per browser:
+ * the first time it stays until the user closes it (remembered in localStorage); after that it is
+ * closed as soon as it appears. The frame is same-origin (served by the lab server at /viser/).
+ * @param {Document} doc the 3D frame's document
+ */
+function dismissOnce(doc) {
+  if (!doc?.body) return;
+  const seen = () => localStorage.getItem(NOTICE_KEY) === '1';
+  const look = () => {
+    for (const btn of doc.querySelectorAll(NOTICE_CLOSE)) {
+      const box = btn.closest('.mantine-Notification-root, [class*=Notification-root]') ?? btn.parentElement;
+      if (!/webgl|software|gpu|hardware acceleration/i.test(box?.textContent ?? '')) continue;
+      if (seen()) { btn.click(); if (box) box.style.display = 'none'; }
+      else if (!btn.dataset.armlab) {
+        btn.dataset.armlab = '1';
+        btn.addEventListener('click', () => localStorage.setItem(NOTICE_KEY, '1'));
+      }
+    }
+  };
+  look();
+  const mo = new MutationObserver(look);
+  mo.observe(doc.body, { childList: true, subtree: true });
+  setTimeout(() => mo.disconnect(), 30000);        // the notice comes at start-up; stop watching after
 }
 
 /** True when WebGL runs in software (SwiftShader, llvmpipe): every 3D frame then costs the main thread. */

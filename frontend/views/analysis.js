@@ -227,7 +227,8 @@ class AnalysisPage {
     const side = h('aside', { class: 'analysis-side', 'aria-label': 'suspects and guided experiments' });
     const main = h('div', { class: 'analysis-main' }, this.curvesBox, resBox, view);
     this.body.replaceChildren(summary, h('div', { class: 'analysis-work' }, side, main));
-    this.guided = new GuidedRunner(side, this.ctx, this.info.rig);
+    this.guided = new GuidedRunner(side, this.ctx, this.info.rig,
+      (effect) => this.result?.candidates.find((c) => c.effect === effect)?.params ?? null);
     side.append(cands);
     this.guided.init().then(() => {
       for (const [effect, card] of this.cards) card.querySelector('.cand-guided').replaceChildren(this.guided.offer(effect));

@@ -191,3 +191,24 @@ def test_an_imported_arm_record_is_drawn_from_its_strains(view):
     entry = view.load_session(store, "imported")
     assert entry["ghost"] is None                                        # no estimate recorded, no ghost
     assert entry["pose"].at(1.0)[1:] == pytest.approx(q, rel=1e-9)      # q̂ = C_ε⁺ε
+
+
+@pytest.mark.parametrize("exaggeration", [1.0, 10.0, 50.0, 200.0])
+def test_gauges_and_tip_are_drawn_on_the_beam_at_any_scale(exaggeration):
+    """Issue 16: at ×50 the beam, tip mass and gauges looked apart. Each gauge lies on the drawn beam's
+    centre line (the mean of its four section vertices, interpolated between stations) and the tip at its
+    end, to well under the drawn thickness, at every exaggeration; the deflection is that of
+    plant.flexarm.strain.deflection times the factor."""
+    from plant.flexarm.strain import deflection
+    from plant.rig import load_rig
+    from server.view3d.drawing import BEAM_DRAWN_THICKNESS, ArmDrawing
+
+    d = ArmDrawing(load_rig("flexarm-default"))
+    q = np.array([0.01, 0.002])
+    p = d.pose(0.3, q, exaggeration)
+    centre = np.asarray(p["vertices"], float).reshape(-1, 4, 3).mean(axis=1)
+    for (gx, gy, gz), xg in zip(p["gauges"], d.gauges):
+        assert gx == pytest.approx(xg)
+        assert abs(gy - np.interp(gx, centre[:, 0], centre[:, 1])) < 0.05 * BEAM_DRAWN_THICKNESS * max(1.0, exaggeration / 10)
+        assert gy == pytest.approx(exaggeration * float(deflection(d.model, np.array([xg]), q)[0]), rel=1e-9)
+    assert np.allclose(p["tip"], centre[-1], atol=1e-6)
