@@ -9,13 +9,15 @@ export const COLORS = { meas: '#1f5fbf', nominal: '#5c6b7a', model: '#d9480f' };
 const SHADE = 'rgba(179, 20, 27, 0.13)';
 const SHADE_EDGE = 'rgba(179, 20, 27, 0.55)';
 const PLAYHEAD = '#1a7a34';
+const FAIL = { shade: SHADE, edge: SHADE_EDGE, text: '#8a0f14' };
+const GAP = { shade: 'rgba(92, 107, 122, 0.18)', edge: 'rgba(92, 107, 122, 0.6)', text: '#3d4754' };
 
 /**
  * uPlot hooks that shade x intervals under the series and draw a playhead over them.
  * @param {() => {t0: number, t1: number, label?: string}[]} windows
  * @param {() => number|null} playhead
  */
-export function shadeHooks(windows, playhead) {
+export function shadeHooks(windows, playhead, colors = FAIL) {
   return {
     drawClear: [(u) => {
       const ws = windows();
@@ -28,9 +30,9 @@ export function shadeHooks(windows, playhead) {
       for (const w of ws) {
         const x0 = u.valToPos(w.t0, 'x', true);
         const x1 = u.valToPos(w.t1, 'x', true);
-        ctx.fillStyle = SHADE;
+        ctx.fillStyle = colors.shade;
         ctx.fillRect(x0, bbox.top, Math.max(1, x1 - x0), bbox.height);
-        ctx.fillStyle = SHADE_EDGE;
+        ctx.fillStyle = colors.edge;
         ctx.fillRect(x0, bbox.top, 1, bbox.height);
         ctx.fillRect(x1, bbox.top, 1, bbox.height);
       }
@@ -49,7 +51,7 @@ export function shadeHooks(windows, playhead) {
         const width = ctx.measureText(w.label).width;
         ctx.fillStyle = 'rgba(255, 255, 255, 0.85)';
         ctx.fillRect(x0 - 2 * d, bbox.top + 2 * d, width + 4 * d, 14 * d);
-        ctx.fillStyle = '#8a0f14';
+        ctx.fillStyle = colors.text;
         ctx.fillText(w.label, x0, bbox.top + 3 * d);
       }
       ctx.restore();
@@ -75,8 +77,9 @@ export class ModelCurves {
    * @param {HTMLElement} parent @param {string[]} channels the analysis's output channels
    * @param {TimeLink} [link] the page's time axis (zoom and cursor shared with the residuals and the 3D view)
    */
-  constructor(parent, channels, link = new TimeLink()) {
+  constructor(parent, channels, link = new TimeLink(), gaps = []) {
     this.link = link;
+    this.gaps = gaps;             // stretches the record lost (grey, labelled with how many samples)
     this.el = document.createElement('div');
     this.el.className = 'charts analysis-curves';
     parent.append(this.el);
@@ -97,6 +100,7 @@ export class ModelCurves {
         ],
       });
       p.el.dataset.channel = c;
+      addHooks(p, shadeHooks(() => this.gaps, () => null, GAP));
       addHooks(p, shadeHooks(() => this.windowsFor(c), () => null));   // the playhead is the link's cursor
       return p;
     });

@@ -23,6 +23,7 @@ import { channel, describeParam, effectName, paramInfo, pct } from '../component
 import { Playback } from '../components/playback.js';
 import { DAMPING_RELATION, explainText, term } from '../components/glossary.js';
 import { TimeLink } from '../components/plot.js';
+import { gapWindows, lossLine } from '../components/integrity.js';
 
 export const title = 'Analysis';
 const POLL_MS = 500;
@@ -82,6 +83,7 @@ class AnalysisPage {
       ['controller', s.controller ?? '–'], ['duration', `${(s.duration ?? 0).toFixed(2)} s`], ['samples', s.n_samples],
       ['end', s.end_reason ?? 'recording …']];
     this.meta.replaceChildren(...items.flatMap(([k, v]) => [h('dt', {}, k), h('dd', {}, String(v))]));
+    this.meta.after(lossLine(s, 'analysis-integrity'));
     const stored = (s.analyses || []).at(-1);
     if (this.jobId) this.follow(this.jobId);
     else if (stored?.result) {
@@ -205,7 +207,7 @@ class AnalysisPage {
     this.curvesBox.append(this.failText);
     // one time axis for the curves, the residual in time and the 3D view: zoom and cursor shared
     this.link = new TimeLink();
-    this.curves = new ModelCurves(this.curvesBox, this.channels, this.link);
+    this.curves = new ModelCurves(this.curvesBox, this.channels, this.link, gapWindows(this.info));
 
     const resBox = h('section', { class: 'panel', 'aria-labelledby': 'res-h' },
       h('h2', { id: 'res-h' }, 'What is left: the residuals'),

@@ -79,12 +79,14 @@ class LivePage {
 
     this.health = h('dl', { class: 'health', id: 'health' });
     this.healthWarn = h('p', { class: 'warning', role: 'status' });
+    this.integrity = h('p', { id: 'live-integrity', class: 'muted integrity', 'aria-live': 'polite' });
+    this.lost = { samples: 0, messages: 0 };
 
     const controls = h('aside', { class: 'controls', 'aria-label': 'experiment controls' },
       h('section', { class: 'panel', 'aria-labelledby': 'exp-h' }, h('h2', { id: 'exp-h' }, 'Experiment'), this.expForm),
       h('section', { class: 'panel', 'aria-labelledby': 'sp-h' }, h('h2', { id: 'sp-h' }, 'Setpoint'), this.spForm));
     controls.append(h('section', { class: 'panel', 'aria-labelledby': 'health-h' }, h('h2', { id: 'health-h' }, 'Loop health'),
-      this.health, this.healthWarn));
+      this.health, this.healthWarn, this.integrity));
     this.mainCol = h('div', { class: 'main-col' });
     this.chartsBox = h('section', { class: 'panel charts-panel', 'aria-label': 'live plots' });
     root.append(h('div', { class: 'live' }, controls, this.mainCol));
@@ -256,6 +258,7 @@ class LivePage {
     this.stream = this.api.stream({ experiment: exp.id, channels: plotChannels(exp.kind) }, {
       telemetry: (m) => {
         this.charts.push(m.samples);
+        if (m.dropped_samples || this.stream?.lostMessages !== this.lost.messages) this.showLoss(m.dropped_samples ?? 0);
         const c = m.samples;
         if (exp.kind === 'scara' && c.theta1?.length) {
           const i = c.theta1.length - 1;
@@ -269,9 +272,26 @@ class LivePage {
       end: (m) => { this.exp = { ...this.exp, state: 'stopped', end_reason: m.reason, end_detail: m.detail }; this.showExperiment(this.exp); this.refreshExperiment(); },
       error: (d) => showError(this.expErr, new Error(d)),
     });
+    this.lost = { samples: 0, messages: 0 };
+    this.showLoss(0);
     this.gainsPanel.load(exp);
     this.monitor.watch(exp);
     this.timers.push(setInterval(() => this.refreshExperiment(), HEALTH_EVERY_MS));
+  }
+
+  /** Samples lost, as they happen: by the server before streaming (ring overrun), messages this page missed. */
+  showLoss(dropped) {
+    this.lost.samples += dropped;
+    this.lost.messages = this.stream?.lostMessages ?? 0;
+    const { samples, messages } = this.lost;
+    this.integrity.dataset.samples = String(samples);
+    this.integrity.dataset.messages = String(messages);
+    this.integrity.className = samples || messages ? 'warning integrity' : 'muted integrity';
+    this.integrity.textContent = samples || messages
+      ? `Data lost on the way here: ${samples} sample${samples === 1 ? '' : 's'} dropped by the server before streaming`
+        + `${messages ? `, ${messages} message${messages === 1 ? '' : 's'} this page did not keep up with` : ''}; the plots show a gap there.`
+        + ' What the recording lost is listed with the session.'
+      : 'No samples lost so far.';
   }
 
   detach(message) {

@@ -6,6 +6,7 @@ import { h, showError, clearError } from '../components/feedback.js';
 import { TelemetryCharts, plotChannels } from '../components/charts.js';
 import { downloadButtons } from '../components/downloads.js';
 import { View3D } from '../components/view3d.js';
+import { lossLine } from '../components/integrity.js';
 
 export const title = 'Replay';
 const SPEEDS = [0.25, 0.5, 1, 2, 4, 8];
@@ -70,6 +71,7 @@ class ReplayPage {
       ['started', s.started_at ? new Date(s.started_at).toLocaleString() : '–'], ['duration', `${(s.duration ?? 0).toFixed(2)} s`],
       ['samples', s.n_samples], ['end', s.end_reason ?? 'recording …'], ['events', (s.events || []).length]];
     this.meta.replaceChildren(...items.flatMap(([k, v]) => [h('dt', {}, k), h('dd', {}, String(v))]));
+    this.meta.after(lossLine(s, 'replay-integrity'));
     this.dl.replaceChildren(downloadButtons(this.ctx, this.id));
     this.slider.min = String(s.t_first ?? 0);
     this.slider.max = String(s.t_last ?? 1);

@@ -2,6 +2,7 @@
 // and "compare two" (overlay aligned on their first setpoint step).
 
 import { h, showError, clearError, progressBar, bytes } from '../components/feedback.js';
+import { lossOf, lossText } from '../components/integrity.js';
 import { downloadButtons } from '../components/downloads.js';
 
 export const title = 'Sessions';
@@ -37,7 +38,7 @@ class SessionsPage {
     this.tbody = h('tbody');
     this.table = h('table', { class: 'list', id: 'sessions-table' },
       h('caption', { class: 'muted' }, 'Sessions, newest first'),
-      h('thead', {}, h('tr', {}, ...['Compare', 'Started', 'Rig', 'Kind', 'Controller', 'Duration (s)', 'Samples', 'End', 'Open', 'Download', '']
+      h('thead', {}, h('tr', {}, ...['Compare', 'Started', 'Rig', 'Kind', 'Controller', 'Duration (s)', 'Samples', 'Lost', 'End', 'Open', 'Download', '']
         .map((t) => h('th', { scope: 'col' }, t)))),
       this.tbody);
     this.pageInfo = h('span', { 'aria-live': 'polite' });
@@ -96,7 +97,7 @@ class SessionsPage {
 
   render(r) {
     this.tbody.replaceChildren(...r.items.map((s) => this.row(s)));
-    if (!r.items.length) this.tbody.append(h('tr', {}, h('td', { colspan: 11, class: 'muted' }, 'No sessions match.')));
+    if (!r.items.length) this.tbody.append(h('tr', {}, h('td', { colspan: 12, class: 'muted' }, 'No sessions match.')));
     const last = Math.min(r.total, r.offset + r.items.length);
     this.pageInfo.textContent = r.total ? `${r.offset + 1}–${last} of ${r.total}` : '0 sessions';
     this.prev.disabled = r.offset === 0;
@@ -124,6 +125,7 @@ class SessionsPage {
       h('td', {}, s.controller ?? '–'),
       h('td', { class: 'num' }, s.duration != null ? s.duration.toFixed(1) : '–'),
       h('td', { class: 'num' }, s.n_samples ?? '–'),
+      lostCell(s),
       h('td', {}, recording ? 'recording …' : s.end_reason),
       h('td', {}, h('div', { class: 'actions' },
         h('a', { class: 'button', href: `#/replay/${id}`, 'aria-label': `replay session ${id.slice(0, 8)}` }, 'Replay'),
@@ -177,4 +179,11 @@ class SessionsPage {
   }
 
   destroy() {}
+}
+
+/** The samples a session lost (its gaps), "–" when the list does not say. */
+function lostCell(s) {
+  const { lost } = lossOf(s);
+  return h('td', { class: `num${lost ? ' lost' : ''}`, title: lossText(s), 'data-lost': lost ?? '' },
+    lost == null ? '–' : String(lost));
 }
