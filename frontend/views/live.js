@@ -224,12 +224,25 @@ class LivePage {
       body.driver_options = opts;
     }
     this.startBtn.disabled = true;
-    this.state.textContent = `Starting ${body.controller} on ${body.rig} (${body.driver}) …`;
+    const t0 = performance.now();
+    const say = () => {
+      const sec = (performance.now() - t0) / 1000;
+      // the server answers when the loop runs; until then say how long and what it is doing
+      const step = sec < 2 ? 'the server checks the request and opens the driver'
+        : sec < 6 ? 'the loop process starts and builds the model and controller'
+          : 'the first start of a rig compiles its model kernels (tens of seconds on a busy machine); later starts are quick';
+      this.state.textContent = `Starting ${body.controller} on ${body.rig} (${body.driver}) … ${sec.toFixed(0)} s: ${step}.`;
+      this.state.dataset.startS = sec.toFixed(1);
+    };
+    say();
+    const ticker = setInterval(say, 500);
     try {
       const exp = await this.api.post('/api/experiments', body);
+      clearInterval(ticker);
       this.attach(exp);
       this.ctx.refreshStatus();
     } catch (e) {
+      clearInterval(ticker);
       showError(this.expErr, e, this.expForm);
       this.state.textContent = 'Not started.';
       this.startBtn.disabled = false;
