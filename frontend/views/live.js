@@ -227,10 +227,9 @@ class LivePage {
     const t0 = performance.now();
     const say = () => {
       const sec = (performance.now() - t0) / 1000;
-      // the server answers when the loop runs; until then say how long and what it is doing
-      const step = sec < 2 ? 'the server checks the request and opens the driver'
-        : sec < 6 ? 'the loop process starts and builds the model and controller'
-          : 'the first start of a rig compiles its model kernels (tens of seconds on a busy machine); later starts are quick';
+      // the server answers once the loop runs; it does not report its steps yet, so say what a start involves
+      const step = sec < 3 ? 'the server opens the driver and starts the loop process'
+        : 'not answered yet: a first start on a rig builds and compiles its model and controller (tens of seconds on a busy machine); later starts are quick';
       this.state.textContent = `Starting ${body.controller} on ${body.rig} (${body.driver}) … ${sec.toFixed(0)} s: ${step}.`;
       this.state.dataset.startS = sec.toFixed(1);
     };
