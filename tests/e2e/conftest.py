@@ -110,7 +110,7 @@ def server(tmp_path_factory):
     proc = subprocess.Popen([sys.executable, "-m", "armlab", "serve", "--port", str(port), "--log-level", "warning"],
                             cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
     srv = LabServer(f"http://127.0.0.1:{port}")
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 180       # a shared 2-core VM under load starts it in 10-90 s
     while True:
         try:
             if srv.http.get("/api/health").status_code == 200:

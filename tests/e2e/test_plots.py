@@ -161,8 +161,8 @@ def test_the_weights_form_round_trips_at_full_precision(plots):
     """A positive semidefinite Q with a near-zero eigenvalue: rounded to 6 digits (the old pre-fill) it
     is indefinite (numpy's eigvalsh says so); the form's text reads back as exactly the same doubles."""
     rng = np.random.default_rng(7)
-    m = rng.normal(size=(4, 3)) * np.array([1.0, 0.37, 1e-3])
-    q = m @ m.T                                                       # rank 3: one eigenvalue 0
+    m = rng.normal(size=(5, 1))
+    q = m @ m.T                                                       # rank 1: four eigenvalues 0 (e.g. Q = CᵀC)
     q = (q + q.T) / 2
     rounded = np.array([[float(f"{v:.6g}") for v in row] for row in q])
     assert np.linalg.eigvalsh(rounded).min() < -1e-12                 # why rounding was refused
