@@ -29,18 +29,26 @@ export function setRole(r) {
   document.body.dataset.role = r ?? '';
   if (!observer) {
     observer = new MutationObserver(schedule);
-    observer.observe(document.body, { subtree: true, childList: true, attributes: true, attributeFilter: ['disabled'] });
   }
   apply();
 }
 
+const OBSERVE = { subtree: true, childList: true, attributes: true, attributeFilter: ['disabled'] };
+
 function schedule() {
   if (pending) return;
   pending = true;
-  queueMicrotask(() => { pending = false; apply(); });
+  // a task, not a microtask: whatever the page does, the rule never starves its rendering
+  setTimeout(() => { pending = false; apply(); }, 0);
 }
 
 function apply() {
+  // our own changes must not wake the observer again
+  observer?.disconnect();
+  try { applyRule(); } finally { observer?.observe(document.body, OBSERVE); }
+}
+
+function applyRule() {
   const viewer = role === 'viewer';
   for (const el of document.querySelectorAll('[data-operator]')) {
     if (viewer) {

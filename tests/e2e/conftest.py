@@ -140,7 +140,9 @@ def browser_context(tmp_path_factory):
     ctx = pw.chromium.launch_persistent_context(
         str(tmp_path_factory.mktemp("chromium-profile")), executable_path=CHROMIUM, headless=True,
         args=CHROMIUM_ARGS, viewport={"width": 1440, "height": 1000}, accept_downloads=True)
-    ctx.set_default_timeout(20000)
+    # generous: on the shared 2-core VM under load, the first GET /api/rigs took 40 s; a test that waits
+    # for an event still ends as soon as it happens
+    ctx.set_default_timeout(float(os.environ.get("ARMLAB_E2E_TIMEOUT_MS", "90000")))
     yield ctx
     ctx.close()
     pw.stop()

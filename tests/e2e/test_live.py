@@ -121,7 +121,10 @@ def test_viewer_sees_operator_controls_disabled_with_the_reason(server, page):
     exp = server.ok("POST", "/api/experiments", json={"rig": "flexarm-default", "controller": "pd"})
     page.goto(server.url("/", VIEWER), wait_until="domcontentloaded")    # not the 3D frame's load: slow on a busy VM
     page.wait_for_selector("body[data-role=viewer]")
-    page.wait_for_selector("#exp-state[data-state=running]", timeout=90000)
+    # a first start compiles the loop's kernels: minutes on the loaded VM; wait for the server to say so
+    wait_until(lambda: server.ok("GET", f"/api/experiments/{exp['id']}")["state"] == "running", timeout=300, every=1.0,
+               what="the experiment to run")
+    page.wait_for_selector("#exp-state[data-state=running]")
     page.wait_for_selector("#gains-apply", state="attached")
     for sel in ("#start", "#stop", "#sp-apply", "#sp-theta", "#sp-duration", "#gains-apply", "#gains-json", "#latch-reset"):
         el = page.locator(sel)
