@@ -114,17 +114,15 @@ def test_estop_button_is_first_in_tab_order_and_works(server, page):
 
 def test_viewer_sees_operator_controls_disabled_with_the_reason(server, page):
     """The viewer's page: every operator control disabled, its tooltip and a note beside it saying why;
-    the E-stop refused in words (not sent: the policy of docs/dashboard.md), the run goes on; the
+    the E-stop refused in words (not sent: the policy of docs/dashboard.md, no latch); the
     server refuses the same requests (403) whatever the page shows."""
     from e2ehelp import VIEWER
 
-    exp = server.ok("POST", "/api/experiments", json={"rig": "flexarm-default", "controller": "pd"})
+    # no experiment running: on the loaded VM a live page streaming 1 kHz with the software-GL 3D view
+    # starved Playwright's polling for minutes; the controls and the E-stop do not need a run
     page.goto(server.url("/", VIEWER), wait_until="domcontentloaded")    # not the 3D frame's load: slow on a busy VM
     page.wait_for_selector("body[data-role=viewer]")
-    # a first start compiles the loop's kernels: minutes on the loaded VM; wait for the server to say so
-    wait_until(lambda: server.ok("GET", f"/api/experiments/{exp['id']}")["state"] == "running", timeout=300, every=1.0,
-               what="the experiment to run")
-    page.wait_for_selector("#exp-state[data-state=running]")
+    page.wait_for_selector("#rig option", state="attached")
     page.wait_for_selector("#gains-apply", state="attached")
     for sel in ("#start", "#stop", "#sp-apply", "#sp-theta", "#sp-duration", "#gains-apply", "#gains-json", "#latch-reset"):
         el = page.locator(sel)
@@ -137,13 +135,13 @@ def test_viewer_sees_operator_controls_disabled_with_the_reason(server, page):
     page.wait_for_function("document.getElementById('sp-apply').disabled === true")
     assert "viewer token" in page.inner_text("#role-banner")
 
-    page.click("#estop")
+    page.click("#estop", force=True)         # aria-disabled: Playwright would wait for "enabled"; a user can click
     msg = page.locator("#estop-viewer")
     msg.wait_for(state="visible")
     assert "needs the operator token" in msg.inner_text() and "hardware E-stop" in msg.inner_text()
     assert "FAILED" not in page.inner_text("#toast")
     page.keyboard.press("Escape")
-    assert server.ok("GET", f"/api/experiments/{exp['id']}")["state"] == "running"    # not stopped by a viewer
+    assert server.ok("GET", "/api/status")["estop"]["latched"] is False                # nothing was sent
     assert server.rest("POST", "/api/estop", token=VIEWER).status_code == 403         # the server agrees
     assert server.rest("POST", "/api/experiments", token=VIEWER,
                        json={"rig": "flexarm-default", "controller": "pd"}).status_code == 403
