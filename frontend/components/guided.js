@@ -101,7 +101,6 @@ export class GuidedRunner {
     return { text: `${effect}:${entries.map(([k, v]) => `${k}=${Array.isArray(v) ? v.join(';') : v}`).join(',')}`,
       words: entries.map(([k, v]) => describeParam(effect, k, v)).join(', ') };
   }
-  }
 
   running() { return !!this.run && ['running', 'analysing'].includes(this.run.state); }
 
