@@ -154,15 +154,21 @@ def test_one_cursor_for_curves_residuals_and_the_3d_ghost(server, page, state):
     t = s["cursor"]
     assert t is not None and s["playback"]["t"] == pytest.approx(t) and s["playback"]["paused"]
     shown = page.evaluate("""() => [...document.querySelectorAll('.analysis-curves .plot-cursor, [data-plot=residual-time] .plot-cursor')]
-        .map((e) => e.hidden ? null : e.getBoundingClientRect().left)""")
-    assert len(shown) == 6 and None not in shown and max(shown) - min(shown) < 1.0, shown
+        .map((e) => e.hidden ? null : (e.getBoundingClientRect().left - e.parentElement.getBoundingClientRect().left)
+            / e.parentElement.getBoundingClientRect().width)""")
+    # the same time on every plot: the same fraction of each plot's width (the plots sit in two columns)
+    assert len(shown) == 6 and None not in shown and max(shown) - min(shown) < 0.01, shown
     page.keyboard.press("ArrowRight")
     t2 = snapshot(page)["cursor"]
-    assert t2 == pytest.approx(t + 0.001, abs=1e-9)                     # one sample at 1 kHz
+    ts = page.evaluate("Array.from(window.armlab.analysis.sim.series.t)")
+    i = min(range(len(ts)), key=lambda k: abs(ts[k] - t))
+    assert t2 == pytest.approx(ts[i + 1], abs=1e-9) and ts[i] == pytest.approx(t, abs=1e-9)   # the next sample
     fol = wait_until(lambda: (f := server.view3d()["follow"]) and f["session"] == sid
                      and abs(f["position"] - t2) < 1e-9 and f, what="the 3D view at the cursor's time")
     assert fol["paused"] is True
 
+    over.scroll_into_view_if_needed()
+    box = over.bounding_box()                                            # the page may have scrolled
     y = box["y"] + box["height"] / 2
     page.mouse.move(box["x"] + 0.2 * box["width"], y)
     page.mouse.down()
