@@ -2,20 +2,22 @@
 // the stretches where the model's prediction error leaves the noise band (the server's
 // `failures`, each naming its channels). A playhead marks the time the 3D view shows.
 
-import { Plot } from './plot.js';
+import { Plot, TimeLink } from './plot.js';
 import { channel } from './physics.js';
 
 export const COLORS = { meas: '#1f5fbf', nominal: '#5c6b7a', model: '#d9480f' };
 const SHADE = 'rgba(179, 20, 27, 0.13)';
 const SHADE_EDGE = 'rgba(179, 20, 27, 0.55)';
 const PLAYHEAD = '#1a7a34';
+const FAIL = { shade: SHADE, edge: SHADE_EDGE, text: '#8a0f14' };
+const GAP = { shade: 'rgba(92, 107, 122, 0.18)', edge: 'rgba(92, 107, 122, 0.6)', text: '#3d4754' };
 
 /**
  * uPlot hooks that shade x intervals under the series and draw a playhead over them.
  * @param {() => {t0: number, t1: number, label?: string}[]} windows
  * @param {() => number|null} playhead
  */
-export function shadeHooks(windows, playhead) {
+export function shadeHooks(windows, playhead, colors = FAIL) {
   return {
     drawClear: [(u) => {
       const ws = windows();
@@ -28,9 +30,9 @@ export function shadeHooks(windows, playhead) {
       for (const w of ws) {
         const x0 = u.valToPos(w.t0, 'x', true);
         const x1 = u.valToPos(w.t1, 'x', true);
-        ctx.fillStyle = SHADE;
+        ctx.fillStyle = colors.shade;
         ctx.fillRect(x0, bbox.top, Math.max(1, x1 - x0), bbox.height);
-        ctx.fillStyle = SHADE_EDGE;
+        ctx.fillStyle = colors.edge;
         ctx.fillRect(x0, bbox.top, 1, bbox.height);
         ctx.fillRect(x1, bbox.top, 1, bbox.height);
       }
@@ -49,7 +51,7 @@ export function shadeHooks(windows, playhead) {
         const width = ctx.measureText(w.label).width;
         ctx.fillStyle = 'rgba(255, 255, 255, 0.85)';
         ctx.fillRect(x0 - 2 * d, bbox.top + 2 * d, width + 4 * d, 14 * d);
-        ctx.fillStyle = '#8a0f14';
+        ctx.fillStyle = colors.text;
         ctx.fillText(w.label, x0, bbox.top + 3 * d);
       }
       ctx.restore();
@@ -71,8 +73,13 @@ export function addHooks(plot, hooks) {
 }
 
 export class ModelCurves {
-  /** @param {HTMLElement} parent @param {string[]} channels the analysis's output channels */
-  constructor(parent, channels) {
+  /**
+   * @param {HTMLElement} parent @param {string[]} channels the analysis's output channels
+   * @param {TimeLink} [link] the page's time axis (zoom and cursor shared with the residuals and the 3D view)
+   */
+  constructor(parent, channels, link = new TimeLink(), gaps = []) {
+    this.link = link;
+    this.gaps = gaps;             // stretches the record lost (grey, labelled with how many samples)
     this.el = document.createElement('div');
     this.el.className = 'charts analysis-curves';
     parent.append(this.el);
@@ -85,6 +92,7 @@ export class ModelCurves {
         title: `${info.symbol}: ${info.name}`,
         yLabel: `${info.symbol} (${info.unit})`,
         height: 200,
+        link,
         series: [
           { key: 'nominal', label: 'nominal model', color: COLORS.nominal, dash: [5, 4], scale: info.scale },
           { key: 'model', label: 'your model', color: COLORS.model, scale: info.scale },
@@ -92,7 +100,8 @@ export class ModelCurves {
         ],
       });
       p.el.dataset.channel = c;
-      addHooks(p, shadeHooks(() => this.windowsFor(c), () => this.playhead));
+      addHooks(p, shadeHooks(() => this.gaps, () => null, GAP));
+      addHooks(p, shadeHooks(() => this.windowsFor(c), () => null));   // the playhead is the link's cursor
       return p;
     });
   }
@@ -119,10 +128,10 @@ export class ModelCurves {
     });
   }
 
-  /** Move the playhead (s, record clock); null hides it. */
-  setPlayhead(t) {
+  /** Move the playhead (s, record clock) — the shared time cursor; null hides it. */
+  setPlayhead(t, src = 'playback') {
     this.playhead = t;
-    for (const p of this.plots) p.u.redraw(false, false);
+    this.link.setCursor(t, src);
   }
 
   destroy() { for (const p of this.plots) p.destroy(); this.el.remove(); }

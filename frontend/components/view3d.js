@@ -7,6 +7,7 @@
 import { h, showError, clearError } from './feedback.js';
 
 const FOLLOW_RENEW_MS = 1000;
+const FOLLOW_MIN_MS = 50;     // at most 20 immediate follows a second (a held arrow key)
 
 export class View3D {
   /**
@@ -52,6 +53,7 @@ export class View3D {
     parent.append(this.el);
     this.frame.addEventListener('load', () => {
       try { ctx.armEstopKey(this.frame.contentWindow); } catch { /* not same-origin: the button still works */ }
+      try { dismissOnce(this.frame.contentDocument); } catch { /* not same-origin */ }
     });
     this.slider.addEventListener('input', () => { this.value.textContent = `× ${this.slider.value}`; });
     this.slider.addEventListener('change', () => this.send({ exaggeration: Number(this.slider.value) }));
@@ -105,16 +107,63 @@ export class View3D {
    */
   follow(session, position, speed, paused, now = false) {
     const t = performance.now();
-    if (!now && t - this._lastFollow < FOLLOW_RENEW_MS) return;
-    this._lastFollow = t;
-    this.send({ follow: { session, position, speed, paused } });
+    this._want = { session, position, speed, paused };
+    clearTimeout(this._trail);
+    if (now && t - this._lastFollow < FOLLOW_MIN_MS) {
+      // many changes at once (arrow keys held, a busy page): send the last one shortly, never drop it
+      this._trail = setTimeout(() => this._sendFollow(), FOLLOW_MIN_MS);
+      return;
+    }
+    if (!now && t - this._lastFollow < FOLLOW_RENEW_MS) {
+      // between renewals the server moves on at `speed`; the newest state still goes out in the end
+      this._trail = setTimeout(() => this._sendFollow(), FOLLOW_RENEW_MS - (t - this._lastFollow));
+      return;
+    }
+    this._sendFollow();
+  }
+
+  _sendFollow() {
+    if (!this._want || this.closed) return;
+    this._lastFollow = performance.now();
+    this.followSent = { ...this._want };
+    this.send({ follow: this._want });
   }
 
   destroy() {
     this.closed = true;
+    clearTimeout(this._trail);
     this.ws.close();
     this.el.remove();
   }
+}
+
+const NOTICE_KEY = 'armlab_webgl_notice_seen';
+const NOTICE_CLOSE = '.mantine-Notification-closeButton, .mantine-Notification-root button, [class*=Notification] button[aria-label]';
+
+/**
+ * viser's notice about software WebGL covers the scene on every page load. Shown once per browser:
+ * the first time it stays until the user closes it (remembered in localStorage); after that it is
+ * closed as soon as it appears. The frame is same-origin (served by the lab server at /viser/).
+ * @param {Document} doc the 3D frame's document
+ */
+function dismissOnce(doc) {
+  if (!doc?.body) return;
+  const seen = () => localStorage.getItem(NOTICE_KEY) === '1';
+  const look = () => {
+    for (const btn of doc.querySelectorAll(NOTICE_CLOSE)) {
+      const box = btn.closest('.mantine-Notification-root, [class*=Notification-root]') ?? btn.parentElement;
+      if (!/webgl|software|gpu|hardware acceleration/i.test(box?.textContent ?? '')) continue;
+      if (seen()) { btn.click(); if (box) box.style.display = 'none'; }
+      else if (!btn.dataset.armlab) {
+        btn.dataset.armlab = '1';
+        btn.addEventListener('click', () => localStorage.setItem(NOTICE_KEY, '1'));
+      }
+    }
+  };
+  look();
+  const mo = new MutationObserver(look);
+  mo.observe(doc.body, { childList: true, subtree: true });
+  setTimeout(() => mo.disconnect(), 30000);        // the notice comes at start-up; stop watching after
 }
 
 /** True when WebGL runs in software (SwiftShader, llvmpipe): every 3D frame then costs the main thread. */

@@ -21,6 +21,9 @@ import { ModeShapePanel } from '../components/modeshapes.js';
 import { View3D } from '../components/view3d.js';
 import { channel, describeParam, effectName, paramInfo, pct } from '../components/physics.js';
 import { Playback } from '../components/playback.js';
+import { DAMPING_RELATION, explainText, term } from '../components/glossary.js';
+import { TimeLink } from '../components/plot.js';
+import { gapWindows, lossLine } from '../components/integrity.js';
 
 export const title = 'Analysis';
 const POLL_MS = 500;
@@ -80,6 +83,7 @@ class AnalysisPage {
       ['controller', s.controller ?? '–'], ['duration', `${(s.duration ?? 0).toFixed(2)} s`], ['samples', s.n_samples],
       ['end', s.end_reason ?? 'recording …']];
     this.meta.replaceChildren(...items.flatMap(([k, v]) => [h('dt', {}, k), h('dd', {}, String(v))]));
+    this.meta.after(lossLine(s, 'analysis-integrity'));
     const stored = (s.analyses || []).at(-1);
     if (this.jobId) this.follow(this.jobId);
     else if (stored?.result) {
@@ -166,8 +170,8 @@ class AnalysisPage {
         h('div', {}, ...this.verdictText(result)),
         this.laddersBox),
       this.fitTable,
-      h('p', { class: 'help' }, `Fit % = 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) of the model's ${result.model.metric}, as MATLAB's compare; 100 % predicts every sample. `
-        + `Nominal model: ${result.model.nominal ?? result.rig}.`));
+      h('p', { class: 'help', id: 'fit-help' }, term('nrmse', 'Fit %'), ` = 100 (1 − ‖y − ŷ‖ / ‖y − ȳ‖) of the model's ${result.model.metric}, as MATLAB's compare; 100 % predicts every sample. `,
+        'Nominal model: ', ...explainText(result.model.nominal ?? result.rig), '.'));
 
     this.switchErr = h('p', { id: 'switch-error', class: 'error-text', role: 'alert' });
     this.candList = h('ol', { class: 'candidates', id: 'candidates' });
@@ -201,22 +205,32 @@ class AnalysisPage {
         + 'Shaded red: where your model\'s error leaves the noise band, with how far. The green line is the moment the 3D view shows.'));
     this.failText = h('p', { id: 'failures', class: 'failures' });
     this.curvesBox.append(this.failText);
-    this.curves = new ModelCurves(this.curvesBox, this.channels);
+    // one time axis for the curves, the residual in time and the 3D view: zoom and cursor shared
+    this.link = new TimeLink();
+    this.curves = new ModelCurves(this.curvesBox, this.channels, this.link, gapWindows(this.info));
 
     const resBox = h('section', { class: 'panel', 'aria-labelledby': 'res-h' },
       h('h2', { id: 'res-h' }, 'What is left: the residuals'),
       h('p', { class: 'help' }, 'If the model lacked nothing, the error would be sensor noise: inside the green band in time, flat in frequency, uncorrelated with itself (beyond lag 0) and with the input.'));
-    this.residuals = new ResidualPanel(resBox, this.channels, INPUTS[kind] ?? [], this.info.rate_hz);
+    this.residuals = new ResidualPanel(resBox, this.channels, INPUTS[kind] ?? [], this.info.rate_hz, this.link);
 
     const view = h('div', { class: 'analysis-3d' });
     this.view3d = new View3D(view, this.ctx, { caption: '3D view: measured arm, translucent: your model' });
     this.playback = new Playback(view, (t, speed, paused, now) => this.playAt(t, speed, paused, now));
     this.view3d.el.insertBefore(this.playback.el, this.view3d.frame);
+    // a cursor put on a plot (click, arrow keys) moves the playback, hence the 3D ghost
+    this.link.on((what, t, src) => {
+      if (what === 'cursor' && src !== 'playback' && t != null) {
+        if (!this.playback.paused) this.playback.pause();
+        this.playback.seek(t, true);
+      }
+    });
 
     const side = h('aside', { class: 'analysis-side', 'aria-label': 'suspects and guided experiments' });
     const main = h('div', { class: 'analysis-main' }, this.curvesBox, resBox, view);
     this.body.replaceChildren(summary, h('div', { class: 'analysis-work' }, side, main));
-    this.guided = new GuidedRunner(side, this.ctx, this.info.rig);
+    this.guided = new GuidedRunner(side, this.ctx, this.info.rig,
+      (effect) => this.result?.candidates.find((c) => c.effect === effect)?.params ?? null);
     side.append(cands);
     this.guided.init().then(() => {
       for (const [effect, card] of this.cards) card.querySelector('.cand-guided').replaceChildren(this.guided.offer(effect));
@@ -278,6 +292,7 @@ class AnalysisPage {
         Object.entries(c.params).map(([p, v]) => describeParam(c.effect, p, v, c.uncertainty?.[p])).join(', '),
         h('span', { class: 'muted' }, ` (${c.fitted === 'full' ? 'full fit, ± one standard deviation' : c.fitted}). ${capital(c.physics)}.`)),
       h('p', { class: 'cand-explanation' }, c.explanation),
+      c.effect === 'modal_damping' ? h('p', { class: 'help damping-relation' }, term('zeta', 'ζ'), ' ', DAMPING_RELATION) : null,
       h('details', { class: 'cand-params' }, h('summary', {}, 'Try other values (spec §3 units)'),
         h('div', { class: 'grid3' }, ...paramInputs.flat())),
       err,
@@ -447,6 +462,9 @@ class AnalysisPage {
       ladder: this.result ? this.rungs() : [],
       simMs: this.simMs,
       ghost: this.ghost ?? null,
+      cursor: this.link?.cursor ?? null,
+      zoom: this.link?.zoom ?? null,
+      playback: this.playback ? { t: this.playback.t, paused: this.playback.paused } : null,
     };
   }
 

@@ -42,8 +42,8 @@ class LivePage {
     this.noise = h('input', { id: 'noise', name: 'noise', type: 'checkbox', checked: true });
     this.effects = h('input', { id: 'effects', name: 'effects', type: 'text', placeholder: 'e.g. hub_coulomb_friction:torque=0.05',
       'aria-describedby': 'effects-help' });
-    this.startBtn = h('button', { type: 'submit', id: 'start', class: 'primary' }, 'Start');
-    this.stopBtn = h('button', { type: 'button', id: 'stop' }, 'Stop');
+    this.startBtn = h('button', { type: 'submit', id: 'start', class: 'primary', 'data-operator': true }, 'Start');
+    this.stopBtn = h('button', { type: 'button', id: 'stop', 'data-operator': true }, 'Stop');
     this.state = h('p', { id: 'exp-state', class: 'state', role: 'status', 'aria-live': 'polite' }, 'No experiment running.');
     this.expErr = h('p', { id: 'exp-error', class: 'error-text', role: 'alert' });
     this.simOpts = h('fieldset', { class: 'sim-opts' }, h('legend', {}, 'Simulator'),
@@ -62,13 +62,16 @@ class LivePage {
 
     this.spFields = h('div', { class: 'sp-fields' });
     this.spModeBox = h('div', { class: 'row sp-mode', role: 'radiogroup', 'aria-label': 'setpoint in' });
-    this.duration = h('input', { id: 'sp-duration', name: 'duration', type: 'number', step: 'any', placeholder: 'quickest',
+    this.duration = h('input', { id: 'sp-duration', name: 'duration', type: 'number', step: 'any', placeholder: 'quickest', 'data-operator': true,
       'aria-describedby': 'sp-duration-help' });
-    this.spBtn = h('button', { type: 'submit', id: 'sp-apply' }, 'Move');
+    this.spBtn = h('button', { type: 'submit', id: 'sp-apply', 'data-operator': true }, 'Move');
     this.spErr = h('p', { id: 'sp-error', class: 'error-text', role: 'alert' });
     this.spInfo = h('p', { id: 'sp-info', class: 'muted', 'aria-live': 'polite' });
+    this.toolNow = h('p', { id: 'sp-tool-now', class: 'muted', hidden: true });
+    this.joints = null;           // the SCARA's newest [θ₁, θ₂, d₃] (rad, rad, m) from the stream
+    this.links = null;            // its link lengths a₁, a₂ (m), GET /api/view3d/geometry
     this.spForm = h('form', { class: 'sp-form', novalidate: true },
-      this.spModeBox, this.spFields,
+      this.spModeBox, this.spFields, this.toolNow,
       h('div', { class: 'grid3' },
         h('label', { for: 'sp-duration' }, 'Duration'), this.duration, h('span', { class: 'unit' }, 's')),
       h('p', { id: 'sp-duration-help', class: 'help' }, 'Empty: the quickest smooth move within the torque budget; 0: a step.'),
@@ -76,12 +79,14 @@ class LivePage {
 
     this.health = h('dl', { class: 'health', id: 'health' });
     this.healthWarn = h('p', { class: 'warning', role: 'status' });
+    this.integrity = h('p', { id: 'live-integrity', class: 'muted integrity', 'aria-live': 'polite' });
+    this.lost = { samples: 0, messages: 0 };
 
     const controls = h('aside', { class: 'controls', 'aria-label': 'experiment controls' },
       h('section', { class: 'panel', 'aria-labelledby': 'exp-h' }, h('h2', { id: 'exp-h' }, 'Experiment'), this.expForm),
       h('section', { class: 'panel', 'aria-labelledby': 'sp-h' }, h('h2', { id: 'sp-h' }, 'Setpoint'), this.spForm));
     controls.append(h('section', { class: 'panel', 'aria-labelledby': 'health-h' }, h('h2', { id: 'health-h' }, 'Loop health'),
-      this.health, this.healthWarn));
+      this.health, this.healthWarn, this.integrity));
     this.mainCol = h('div', { class: 'main-col' });
     this.chartsBox = h('section', { class: 'panel charts-panel', 'aria-label': 'live plots' });
     root.append(h('div', { class: 'live' }, controls, this.mainCol));
@@ -162,11 +167,43 @@ class LivePage {
       const l = lim[name];
       const limits = l ? `limits ${l[0].toFixed(3)} … ${l[1].toFixed(3)} ${unit}` : 'within reach';
       return [h('label', { for: id }, sym),
-        h('input', { id, name, type: 'number', step: 'any', required: true, 'aria-describedby': `${id}-lim sp-error` }),
+        h('input', { id, name, type: 'number', step: 'any', required: true, 'data-operator': true, 'aria-describedby': `${id}-lim sp-error` }),
         h('span', { class: 'unit', id: `${id}-lim` }, `${unit} · ${limits}`)];
     })));
+    this.toolNow.hidden = !(rig.kind === 'scara' && this.spMode === 'tool');
+    if (rig.kind === 'scara') this.loadLinks(rig.name);
+    this.showTool(true);
     const durLim = lim.duration;
     this.duration.title = durLim ? `${durLim[0]} … ${durLim[1]} s` : '';
+  }
+
+  async loadLinks(name) {
+    if (this.links?.rig === name) return;
+    try {
+      const g = await this.api.get(`/api/view3d/geometry?rig=${encodeURIComponent(name)}`);
+      this.links = { rig: name, a: g.link_lengths };
+      this.showTool(true);
+    } catch { this.links = null; }
+  }
+
+  /**
+   * The tool position now, p = [a₁c₁ + a₂c₁₂, a₁s₁ + a₂s₁₂, d₃] (physics-notes §5, (5.1)), written
+   * under the x, y, z fields; with `fill`, empty fields get it (a straight line starts from there).
+   */
+  showTool(fill = false) {
+    if (this.toolNow.hidden) return;
+    const q = this.joints;
+    const a = this.links?.a;
+    if (!q || !a) { this.toolNow.textContent = 'tool now: – (no experiment streaming)'; return; }
+    const p = [a[0] * Math.cos(q[0]) + a[1] * Math.cos(q[0] + q[1]), a[0] * Math.sin(q[0]) + a[1] * Math.sin(q[0] + q[1]), q[2]];
+    this.toolNow.dataset.xyz = JSON.stringify(p);
+    this.toolNow.textContent = `tool now: x = ${p[0].toFixed(4)} m, y = ${p[1].toFixed(4)} m, z = ${p[2].toFixed(4)} m`;
+    if (fill) {
+      ['x', 'y', 'z'].forEach((k, i) => {
+        const f = this.spForm.querySelector(`[name="${k}"]`);
+        if (f && f.value === '') f.value = p[i].toFixed(4);
+      });
+    }
   }
 
   setRunningUi(running) {
@@ -187,12 +224,24 @@ class LivePage {
       body.driver_options = opts;
     }
     this.startBtn.disabled = true;
-    this.state.textContent = `Starting ${body.controller} on ${body.rig} (${body.driver}) …`;
+    const t0 = performance.now();
+    const say = () => {
+      const sec = (performance.now() - t0) / 1000;
+      // the server answers once the loop runs; it does not report its steps yet, so say what a start involves
+      const step = sec < 3 ? 'the server opens the driver and starts the loop process'
+        : 'not answered yet: a first start on a rig builds and compiles its model and controller (tens of seconds on a busy machine); later starts are quick';
+      this.state.textContent = `Starting ${body.controller} on ${body.rig} (${body.driver}) … ${sec.toFixed(0)} s: ${step}.`;
+      this.state.dataset.startS = sec.toFixed(1);
+    };
+    say();
+    const ticker = setInterval(say, 500);
     try {
       const exp = await this.api.post('/api/experiments', body);
+      clearInterval(ticker);
       this.attach(exp);
       this.ctx.refreshStatus();
     } catch (e) {
+      clearInterval(ticker);
       showError(this.expErr, e, this.expForm);
       this.state.textContent = 'Not started.';
       this.startBtn.disabled = false;
@@ -219,14 +268,42 @@ class LivePage {
     this.makeCharts(exp.kind, rig);
     this.showExperiment(exp);
     this.stream = this.api.stream({ experiment: exp.id, channels: plotChannels(exp.kind) }, {
-      telemetry: (m) => this.charts.push(m.samples),
+      telemetry: (m) => {
+        this.charts.push(m.samples);
+        if (m.dropped_samples || this.stream?.lostMessages !== this.lost.messages) this.showLoss(m.dropped_samples ?? 0);
+        const c = m.samples;
+        if (exp.kind === 'scara' && c.theta1?.length) {
+          const i = c.theta1.length - 1;
+          const first = !this.joints;
+          this.joints = [c.theta1[i], c.theta2[i], c.d3[i]];
+          const now = performance.now();
+          if (first || now - (this._toolShown ?? 0) > 250) { this._toolShown = now; this.showTool(first); }
+        }
+      },
       event: (m) => { if (m.kind === 'setpoint') this.spInfo.textContent = `setpoint in force: ${describeSetpoint(m.payload)}`; },
       end: (m) => { this.exp = { ...this.exp, state: 'stopped', end_reason: m.reason, end_detail: m.detail }; this.showExperiment(this.exp); this.refreshExperiment(); },
       error: (d) => showError(this.expErr, new Error(d)),
     });
+    this.lost = { samples: 0, messages: 0 };
+    this.showLoss(0);
     this.gainsPanel.load(exp);
     this.monitor.watch(exp);
     this.timers.push(setInterval(() => this.refreshExperiment(), HEALTH_EVERY_MS));
+  }
+
+  /** Samples lost, as they happen: by the server before streaming (ring overrun), messages this page missed. */
+  showLoss(dropped) {
+    this.lost.samples += dropped;
+    this.lost.messages = this.stream?.lostMessages ?? 0;
+    const { samples, messages } = this.lost;
+    this.integrity.dataset.samples = String(samples);
+    this.integrity.dataset.messages = String(messages);
+    this.integrity.className = samples || messages ? 'warning integrity' : 'muted integrity';
+    this.integrity.textContent = samples || messages
+      ? `Data lost on the way here: ${samples} sample${samples === 1 ? '' : 's'} dropped by the server before streaming`
+        + `${messages ? `, ${messages} message${messages === 1 ? '' : 's'} this page did not keep up with` : ''}; the plots show a gap there.`
+        + ' What the recording lost is listed with the session.'
+      : 'No samples lost so far.';
   }
 
   detach(message) {

@@ -20,7 +20,7 @@ async def health() -> dict[str, Any]:
 
 
 @router.get("/api/status", responses=responses(401, 422), summary="E-stop, running experiments and their loop timing")
-def status(manager: Manager, request: Request, _: Viewer,
+def status(manager: Manager, request: Request, who: Viewer,
            lag_window_s: Annotated[float | None, Query(gt=0, le=3600, allow_inf_nan=False,
                                                        description="web.loop_lag_* over the last this many s "
                                                                    "(default and at most settings.lag_window_s)")]
@@ -31,7 +31,8 @@ def status(manager: Manager, request: Request, _: Viewer,
     ``stale_cycles`` (no fresh driver data), the scheduling ``policy`` granted
     and a ``warning`` when it is not real-time. ``store`` is the session
     store's ``ok``, ``backend``, ``reason`` (why not ok), ``since`` and
-    ``spooled_chunks`` (recorded, not yet in the store); null without a store.
+    ``spooled_chunks`` (recorded, not yet in the store); null without a store. ``role`` is the caller's
+    (``operator`` or ``viewer``): the dashboard disables what a viewer may not do.
 
     ``recording`` (per experiment, when it is recorded) counts the samples
     taken, written and ``lost`` (each loss is also a gap in the session), and
@@ -64,7 +65,7 @@ def status(manager: Manager, request: Request, _: Viewer,
     lag = getattr(request.app.state, "lag", None)
     web = lag.stats(lag_window_s) if lag is not None else {"loop_lag_p99_ms": None, "loop_lag_max_ms": None}
     es = getattr(request.app.state, "estop_server", None)
-    return {"version": __version__, "estop": manager.estop, "experiments": exps, "warnings": warnings,
+    return {"version": __version__, "role": who.role, "estop": manager.estop, "experiments": exps, "warnings": warnings,
             "max_experiments": manager.settings.loop.max_experiments, "web": web,
             "estop_endpoint": es.info() if es is not None else None, "store": _store(request)}
 

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from e2ehelp import ARTIFACTS, OPERATOR, VIEWER  # noqa: F401 (tests import them from e2ehelp)
+from e2ehelp import ARTIFACTS, OPERATOR, VIEWER, shot  # noqa: F401 (tests import them from e2ehelp)
 
 CHROMIUM = "/usr/bin/chromium"
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -110,7 +110,7 @@ def server(tmp_path_factory):
     proc = subprocess.Popen([sys.executable, "-m", "armlab", "serve", "--port", str(port), "--log-level", "warning"],
                             cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
     srv = LabServer(f"http://127.0.0.1:{port}")
-    deadline = time.monotonic() + 60
+    deadline = time.monotonic() + 180       # a shared 2-core VM under load starts it in 10-90 s
     while True:
         try:
             if srv.http.get("/api/health").status_code == 200:
@@ -140,7 +140,9 @@ def browser_context(tmp_path_factory):
     ctx = pw.chromium.launch_persistent_context(
         str(tmp_path_factory.mktemp("chromium-profile")), executable_path=CHROMIUM, headless=True,
         args=CHROMIUM_ARGS, viewport={"width": 1440, "height": 1000}, accept_downloads=True)
-    ctx.set_default_timeout(20000)
+    # generous: on the shared 2-core VM under load, the first GET /api/rigs took 40 s; a test that waits
+    # for an event still ends as soon as it happens
+    ctx.set_default_timeout(float(os.environ.get("ARMLAB_E2E_TIMEOUT_MS", "90000")))
     yield ctx
     ctx.close()
     pw.stop()
