@@ -55,12 +55,16 @@ class Measurement:
     t : driver/device time of the sample, s (``nan`` if the device has none)
     fresh : False when the driver got no new data this cycle (values are the last ones)
     fault : device fault message, or None
+    age : data age in cycles of the oldest value in ``y``: 0 fresh (answers this cycle's
+        request), 1 one cycle old (a device answering later than the driver waits), ≥ 2
+        stale (the loop's watchdog counts these cycles)
     """
 
     y: np.ndarray
     t: float = float("nan")
     fresh: bool = True
     fault: str | None = None
+    age: int = 0
 
 
 @dataclass(slots=True, eq=False)

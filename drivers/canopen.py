@@ -23,8 +23,10 @@ The mapping and scaling are read from ``map_file`` (default:
 ``drivers/canopen_map.toml``); docs/canopen.md documents the wiring. Any
 python-can interface works by configuration (``interface``, ``channel``,
 ``bitrate``, ``bus_options``). With ``emulator`` set, the device emulator
-(:mod:`drivers.emulator`) is started inside the loop process on its own
-thread: the way to use python-can's in-process ``virtual`` interface.
+(:class:`drivers.emulator.EmulatorProcess`) is started in a child process of
+its own and the driver talks to it over a socket-pair bus
+(:mod:`drivers.canpair`) instead of ``interface``/``channel``: the emulator
+never runs on the loop process's GIL (docs/canopen.md says why).
 """
 
 from __future__ import annotations
@@ -43,12 +45,18 @@ from plant.rig import Rig
 
 
 class EmulatorOptions(DriverOptions):
-    """The in-process device emulator (see :mod:`drivers.emulator`)."""
+    """The device emulator, run in its own process (see :mod:`drivers.emulator`)."""
 
     effects: list[str] = Field(default_factory=list, max_length=16, description="hidden effects of the emulated plant")
     seed: int | None = Field(None, ge=0)
     noise: bool = True
     silence_after: int | None = Field(None, ge=1, description="fault injection: go silent after this many SYNCs")
+    priority: int | None = Field(None, ge=1, le=99, description="SCHED_FIFO priority of the emulator process, best "
+                                 "effort (None: one above the opening process's real-time priority, else 51, one "
+                                 "above the loop's default: it stands in for hardware, which never waits for a CPU)")
+    start_timeout_s: float = Field(20.0, gt=0, le=120, description="the emulator process must be ready in this")
+    stats_file: str | None = Field(None, description="at close, write the run's timing statistics (SYNC intervals "
+                                                     "at the device, stale cycles, late and lost frames) here, JSON")
 
 
 class CanopenOptions(DriverOptions):
@@ -61,7 +69,8 @@ class CanopenOptions(DriverOptions):
     response_timeout_ms: float | None = Field(None, gt=0, le=100,
                                               description="wait for TPDOs after SYNC (None: 0.7 period)")
     sdo_timeout_s: float = Field(0.5, gt=0, le=10)
-    emulator: EmulatorOptions | None = Field(None, description="start the device emulator in the loop process")
+    emulator: EmulatorOptions | None = Field(None, description="start the device emulator in a process of its own "
+                                                               "(interface and channel are then not used)")
 
     @field_validator("interface")
     @classmethod
@@ -95,6 +104,8 @@ class CanopenDriver(Driver):
         self._syncs = 0
         self._missed = 0
         self._late = 0
+        self._received = 0
+        self._stale_cycles = 0
         self._state = "closed"
         self._detail = ""
 
@@ -112,7 +123,8 @@ class CanopenDriver(Driver):
 
     @property
     def emulator(self):
-        """The in-process emulator (None unless the ``emulator`` option is set)."""
+        """The emulator process (:class:`drivers.emulator.EmulatorProcess`; None unless the
+        ``emulator`` option is set)."""
         return self._emu
 
     # ---- open / close
@@ -125,16 +137,21 @@ class CanopenDriver(Driver):
         cfg = _bus_config(o)
         if o.emulator is not None:
             e = o.emulator
-            from drivers.emulator import CanEmulator
+            from drivers.emulator import EmulatorProcess
 
-            self._emu = CanEmulator(
-                self.rig, cfg, map_file=o.map_file, effects=e.effects, seed=e.seed, noise=e.noise,
-                silence_after=e.silence_after).start()
-        try:
-            self._bus = can.Bus(**cfg)
-        except Exception as exc:
-            self._stop_emulator()
-            raise DriverError(f"canopen: cannot open python-can bus {cfg}: {exc}") from exc
+            self._emu = EmulatorProcess(self.rig, map_file=o.map_file, effects=e.effects, seed=e.seed, noise=e.noise,
+                                        silence_after=e.silence_after, priority=e.priority,
+                                        start_timeout_s=e.start_timeout_s)
+            try:
+                self._bus = self._emu.start()
+            except Exception as exc:
+                self._emu = None
+                raise DriverError(f"canopen: {exc}") from exc
+        else:
+            try:
+                self._bus = can.Bus(**cfg)
+            except Exception as exc:
+                raise DriverError(f"canopen: cannot open python-can bus {cfg}: {exc}") from exc
         net = canopen.Network(self._bus)
         net.NOTIFIER_CYCLE = 0.02
         try:
@@ -147,7 +164,32 @@ class CanopenDriver(Driver):
         self._build_cyclic(m)
         while self._bus.recv(0.0) is not None:
             pass
+        try:
+            self._anchor()
+        except Exception:
+            self._shutdown_bus(None)
+            raise
         self._state = "open"
+
+    def _anchor(self) -> None:
+        """One SYNC, and every mapped TPDO must answer it within ``sdo_timeout_s``: a bring-up
+        check (transmission type, mapping) and the start of the data-age count (:meth:`_take`)."""
+        m = self._m
+        self.read()
+        deadline = time.monotonic() + self.options.sdo_timeout_s
+        while min(self._answers) < self._syncs and m.fault is None:
+            left = deadline - time.monotonic()
+            msg = self._bus.recv(left) if left > 0 else None
+            if msg is None:
+                silent = sorted({self._node_names[self._tpdo_node[k]] for k, a in enumerate(self._answers)
+                                 if a < self._syncs})
+                raise DriverError(f"canopen: no TPDO from {', '.join(silent)} within {self.options.sdo_timeout_s:g} s "
+                                  "of a SYNC: check the PDOs' transmission type (1: every SYNC) and COB-IDs")
+            self._take(msg)
+        if self._length_fault is not None:
+            raise DriverError(f"canopen: {self._length_fault}")
+        self._syncs = self._missed = self._stale_cycles = self._late = self._received = 0
+        self._answers = [0] * len(self._answers)
 
     def _configure(self, net, m: cm.CanMap) -> None:
         import canopen
@@ -213,8 +255,8 @@ class CanopenDriver(Driver):
         inputs, outputs = cm.required_signals(self.rig.kind, self._n_gauges(self.rig))
         slot_y = {s: i for i, s in enumerate(outputs)}
         aux: dict[str, int] = {}
-        self._tpdo = {}             # cob → (pdo, slots, bit, node index)
-        bit = 0
+        self._tpdo = {}             # cob → (pdo, slots, TPDO index, node index)
+        k = 0
         for ni, nd in enumerate(m.nodes):
             for p in nd.tpdos:
                 slots = []
@@ -224,16 +266,22 @@ class CanopenDriver(Driver):
                         slots.append(slot_y[key])
                     else:
                         slots.append(aux.setdefault(key, self._ny + len(aux)))
-                self._tpdo[p.cob_id] = (p, slots, 1 << bit, ni)
-                bit += 1
-        self._all = (1 << bit) - 1
+                self._tpdo[p.cob_id] = (p, slots, k, ni)
+                k += 1
+        #: per TPDO, the number of the SYNC its last frame answers (its k-th frame answers the k-th SYNC)
+        self._answers = [0] * k
+        self._seen = [True] * k      # a frame of the TPDO since the last SYNC
+        self._quiet = [False] * k    # none in the whole SYNC interval before the last SYNC
+        self._tpdo_node = [ni for (_, _, _, ni) in sorted(self._tpdo.values(), key=lambda h: h[2])]
         self._vals = np.zeros(self._ny + len(aux))
         self._aux = aux
         self._m = Measurement(self._vals[:self._ny])
         self._status_slots = [(nd.name, aux.get(f"{nd.name}.statusword", -1)) for nd in m.nodes
                               if nd.profile == "cia402"]
-        self._node_bits = [sum(b for (_, _, b, n) in self._tpdo.values() if n == ni) for ni in range(len(m.nodes))]
         self._node_missed = [0] * len(m.nodes)
+        self._node_age = [0] * len(m.nodes)
+        self._node_names = {ni: nd.name for ni, nd in enumerate(m.nodes)}
+        self._length_fault: str | None = None
         self._sync_msg = can.Message(arbitration_id=m.sync_cob_id, data=b"", is_extended_id=False)
         self._rpdo = []             # (message, pdo, sources)
         u_index = {s: j for j, s in enumerate(inputs)}
@@ -255,7 +303,33 @@ class CanopenDriver(Driver):
             pdo.encode_raw(raws, msg.data)
             bus.send(msg)
 
+    def _write_stats(self) -> None:
+        """The ``emulator.stats_file`` JSON: the device's SYNC intervals and the driver's counters.
+
+        ``lost_frames`` = TPDO frames the emulator sent − frames this driver received
+        (in time or late), after taking what is still queued."""
+        import json
+
+        while (msg := self._bus.recv(0.02)) is not None:
+            if self._take(msg) >= 0:
+                self._late += 1
+        out = dict(self._emu.timing())
+        out.update(cycles=self._syncs, not_fresh_cycles=self._missed, stale_cycles=self._stale_cycles,
+                   stale_fraction=self._stale_cycles / max(1, self._syncs),
+                   one_cycle_old_fraction=(self._missed - self._stale_cycles) / max(1, self._syncs),
+                   late_frames=self._late, frames_received=self._received,
+                   lost_frames=out["frames_sent"] - self._received)
+        with open(self.options.emulator.stats_file, "w", encoding="utf-8") as f:
+            json.dump(out, f)
+
     def _close(self) -> None:
+        if self._emu is not None and self.options.emulator.stats_file and hasattr(self, "_rpdo"):
+            try:
+                self._write_stats()
+            except Exception as exc:   # statistics must never keep the devices from being shut down
+                import logging
+
+                logging.getLogger(__name__).warning("canopen: could not write the statistics: %s", exc)
         try:
             if self._bus is not None and self._map is not None and hasattr(self, "_rpdo"):
                 zero = np.zeros(len(self.rig.input_channels))
@@ -288,12 +362,32 @@ class CanopenDriver(Driver):
 
     # ---- the cycle
     def _take(self, msg) -> int:
+        """Decode one received frame; returns the age (in SYNCs) of the data it carries, −1 if not a TPDO.
+
+        Age by counting (CiA 301 transmission type 1: one frame per TPDO per SYNC, in order on the bus):
+        the n-th frame of a TPDO answers the n-th SYNC, so a device answering later than the wait
+        is one cycle old, not fresh. The count is anchored at open (one SYNC, answered by every
+        TPDO, :meth:`_anchor`) and re-anchored at the newest SYNC after a whole SYNC interval without
+        a frame of that TPDO (a device that fell silent answers the SYNC it hears next)."""
         hit = self._tpdo.get(msg.arbitration_id)
         if hit is None:
-            return 0
-        pdo, slots, bit, _ = hit
+            return -1
+        pdo, slots, k, ni = hit
+        if len(msg.data) != pdo.size:
+            if self._length_fault is None:
+                self._length_fault = (
+                    f"TPDO COB-ID 0x{msg.arbitration_id:03X} from node {self._node_names[ni]!r} has "
+                    f"{len(msg.data)} data byte(s); the mapping expects {pdo.size} "
+                    f"({', '.join(f'{e.signal} {e.type}' for e in pdo.entries)}): the device's PDO mapping differs "
+                    f"from the mapping file (with configure_pdos = false the device keeps its own)")
+            return -1
         pdo.decode_into(msg.data, self._vals, slots)
-        return bit
+        self._received += 1
+        n = self._syncs if self._quiet[k] else min(self._answers[k] + 1, self._syncs)
+        self._quiet[k] = False
+        self._seen[k] = True
+        self._answers[k] = n
+        return self._syncs - n
 
     def read(self) -> Measurement:
         import can
@@ -301,43 +395,60 @@ class CanopenDriver(Driver):
         bus, m = self._bus, self._m
         if bus is None:
             raise DriverError("canopen driver: read() before open()")
-        while (msg := bus.recv(0.0)) is not None:   # frames that came too late for the last cycle
-            if self._take(msg):
+        while (msg := bus.recv(0.0)) is not None:   # frames that came after the last cycle's wait
+            if self._take(msg) >= 0:
                 self._late += 1
+        seen, quiet = self._seen, self._quiet
+        for k in range(len(seen)):
+            quiet[k] = not seen[k]
+            seen[k] = False
         self._syncs += 1
         try:
             bus.send(self._sync_msg)
         except can.CanError as exc:
             self._state, self._detail = "bus-off", f"SYNC not sent: {exc}"
             m.fresh = False
+            m.age = self._syncs - min(self._answers) if self._answers else 0
             self._missed += 1
             return m
-        pending = self._all
+        answers, s = self._answers, self._syncs
         deadline = time.monotonic() + self._timeout
-        while pending:
+        while min(answers) < s:
             left = deadline - time.monotonic()
-            if left <= 0:
-                break
-            msg = bus.recv(left)
+            # past the deadline, still take what has already arrived: this thread may have been
+            # woken late, and frames waiting in the queue are this cycle's, not late ones
+            msg = bus.recv(left if left > 0 else 0.0)
             if msg is None:
                 break
-            pending &= ~self._take(msg)
-        m.fresh = pending == 0
+            self._take(msg)
         m.t = time.monotonic()
-        if pending:
+        ages = self._node_age
+        for ni in range(len(ages)):
+            ages[ni] = 0
+        for k, a in enumerate(answers):
+            ni = self._tpdo_node[k]
+            ages[ni] = max(ages[ni], s - a)
+        age = max(ages) if ages else 0
+        m.age = age
+        m.fresh = age == 0
+        if age:
             self._missed += 1
-            for ni, b in enumerate(self._node_bits):
-                self._node_missed[ni] = self._node_missed[ni] + 1 if pending & b else 0
+            if age >= 2:
+                self._stale_cycles += 1
+            for ni, a in enumerate(ages):
+                self._node_missed[ni] = self._node_missed[ni] + 1 if a else 0
             self._state = "stale"
         else:
             for ni in range(len(self._node_missed)):
                 self._node_missed[ni] = 0
             self._state = "open"
-        m.fault = None
-        for name, s in self._status_slots:
-            if s >= 0 and cm.statusword_state(int(self._vals[s])) == "fault":
-                m.fault = f"amplifier {name!r} reports the CiA 402 fault state (statusword 0x{int(self._vals[s]):04X})"
+        m.fault = self._length_fault
+        for name, sl in self._status_slots:
+            if sl >= 0 and cm.statusword_state(int(self._vals[sl])) == "fault":
+                m.fault = f"amplifier {name!r} reports the CiA 402 fault state (statusword 0x{int(self._vals[sl]):04X})"
                 self._state = "fault"
+        if m.fault is not None and self._state != "fault":
+            self._state = "fault"
         return m
 
     def write(self, command: Command) -> None:
@@ -355,7 +466,8 @@ class CanopenDriver(Driver):
             return Health(False, "closed")
         silent = [nd.name for nd, k in zip(self._map.nodes, self._node_missed) if k]
         detail = self._detail or (f"silent for the last SYNC(s): {', '.join(silent)}" if silent else "")
-        counters: dict[str, Any] = {"syncs": self._syncs, "missed": self._missed, "late_frames": self._late}
+        counters: dict[str, Any] = {"syncs": self._syncs, "missed": self._missed, "stale": self._stale_cycles,
+                                    "late_frames": self._late}
         counters.update({f"{nd.name}_missed_in_row": k for nd, k in zip(self._map.nodes, self._node_missed)})
         return Health(self._state == "open", self._state, detail, counters)
 

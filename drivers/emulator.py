@@ -20,17 +20,34 @@ Fault injection for rehearsals and tests: :meth:`CanEmulator.silence` (the
 devices stop answering, e.g. a cable pulled) and :meth:`CanEmulator.inject_fault`
 (an amplifier goes to the CiA 402 *fault* state).
 
-Threads: everything runs in the emulator's ``can.Notifier`` thread; on the
-in-process ``virtual`` interface it therefore runs beside the loop, in its
-process.
+Where it runs. :class:`EmulatorProcess` (what the ``canopen`` driver's
+``emulator`` option starts) runs the devices in a child process of their own,
+connected to the driver by a socket-pair bus (:mod:`drivers.canpair`): the
+emulator's work on a SYNC (the plant step, the sensor models, the TPDOs) never
+holds the loop process's GIL, and a stalled emulator can delay the data, never
+the loop. In that process one thread does everything (:meth:`CanEmulator.serve`:
+``select`` on the bus and the control socket, frames dispatched to the
+``canopen`` local nodes as they come), so nothing inside the emulator competes
+for its own GIL either. :meth:`CanEmulator.start` instead runs it on a
+``can.Notifier`` thread on any python-can bus (``armlab emulate-can`` on a
+SocketCAN or real adapter, or a test on the in-process ``virtual`` bus).
 """
 
 from __future__ import annotations
 
+import array
 import collections
+import json
 import logging
+import os
+import select
+import socket
 import struct
+import subprocess
+import sys
 import threading
+import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -220,6 +237,9 @@ class CanEmulator:
         self.inputs, self.outputs = cm.required_signals(rig.kind, n_g)
         self.u = np.zeros(len(self.inputs))
         self.syncs = 0
+        #: SYNC arrival times at the device (time.monotonic(), s) and TPDO frames sent, for the timing statistics
+        self.sync_times = array.array("d")
+        self.frames_sent = 0
         self.silence_after = silence_after
         self.silent = False
         #: (sync count, signal, value) of every command received, newest last
@@ -232,12 +252,79 @@ class CanEmulator:
 
     # ---- lifecycle
     def start(self) -> "CanEmulator":
+        """Open ``bus_config``'s bus and serve it from a ``can.Notifier`` thread."""
         import can
+
+        net = self._network_on(can.Bus(**self.bus_config))
+        net.NOTIFIER_CYCLE = 0.05
+        net.connect()
+        self._boot()
+        return self
+
+    def serve(self, bus, control: socket.socket | None = None) -> None:
+        """Serve ``bus`` from this thread until ``control`` closes or asks to stop (see
+        :class:`EmulatorProcess` for the requests). No notifier thread: each frame is
+        dispatched as soon as ``select`` reports it."""
+        net = self._network_on(bus)
+        self._boot()
+        fds = [bus.fileno()] + ([control.fileno()] if control is not None else [])
+        try:
+            while self._network is not None:
+                r, _, _ = select.select(fds, (), (), 1.0)
+                if bus.fileno() in r:
+                    while (msg := bus.recv(0.0)) is not None:
+                        net.notify(msg.arbitration_id, msg.data, msg.timestamp)
+                    if getattr(bus, "peer_closed", False):   # the driver closed its end
+                        if control is None:
+                            break
+                        fds.remove(bus.fileno())           # still answer requests until asked to stop
+                if control is not None and control.fileno() in r:
+                    req = control.recv(1 << 16)
+                    if not req:
+                        break
+                    reply = self._request(json.loads(req))
+                    control.send(json.dumps(reply).encode())
+                    if reply.get("stopped"):
+                        break
+        finally:
+            self._network = None
+            bus.shutdown()
+
+    def _request(self, req: dict) -> dict:
+        """One control request of :class:`EmulatorProcess` → its JSON reply."""
+        op = req.get("op")
+        try:
+            if op == "stop":
+                return {"stopped": True}
+            if op == "silence":
+                self.silence(bool(req.get("on", True)))
+                return {}
+            if op == "fault":
+                self.inject_fault(req["node"])
+                return {}
+            if op == "state":
+                return {"value": self.device_state(req["node"])}
+            if op == "raw":
+                dev = self._device(req["node"])
+                return {"value": dev.raw(int(req["index"]), int(req.get("sub", 0)))}
+            if op == "tpdo_signals":
+                return {"value": [[e.signal for e in p.entries] for p, _ in self._device(req["node"]).tpdos]}
+            if op == "commands":
+                return {"value": [list(c) for c in list(self.commands)[-int(req.get("n", 1)):]]}
+            if op == "syncs":
+                return {"value": self.syncs}
+            if op == "timing":
+                return {"value": self.timing()}
+            if op == "true_outputs":
+                return {"value": self.stepper.true_outputs().tolist()}
+            return {"error": f"unknown request {op!r}"}
+        except (KeyError, StopIteration, ValueError) as exc:
+            return {"error": f"{op}: {type(exc).__name__}: {exc}"}
+
+    def _network_on(self, bus):
         import canopen
 
-        bus = can.Bus(**self.bus_config)
         net = canopen.Network(bus)
-        net.NOTIFIER_CYCLE = 0.05
         self._devices = [_Device(self, n) for n in self.map.nodes]
         for dev in self._devices:
             net.add_node(dev.local)
@@ -251,15 +338,16 @@ class CanEmulator:
             for p in dev.map.rpdos:
                 net.subscribe(p.cob_id, self._on_rpdo)
         self._network = net
-        net.connect()
+        return net
+
+    def _boot(self) -> None:
         for dev in self._devices:   # boot-up: INITIALISING → PRE-OPERATIONAL
             dev.local.nmt.state = "PRE-OPERATIONAL"
-            net.send_message(0x700 + dev.map.node_id, [0])
-        return self
+            self._network.send_message(0x700 + dev.map.node_id, [0])
 
     def stop(self) -> None:
         net, self._network = self._network, None
-        if net is not None:
+        if net is not None and net.notifier is not None:
             net.disconnect()
 
     def __enter__(self) -> "CanEmulator":
@@ -273,12 +361,23 @@ class CanEmulator:
         """Stop (or resume) transmitting: the devices go quiet but still listen."""
         self.silent = on
 
+    def timing(self) -> dict[str, Any]:
+        """SYNC intervals at the device (µs percentiles, over every SYNC so far) and frames sent."""
+        t = np.frombuffer(self.sync_times, dtype=float)
+        d = np.diff(t) * 1e6 if len(t) > 1 else np.zeros(1)
+        p50, p99, p999 = np.percentile(d, [50, 99, 99.9])
+        return {"syncs": self.syncs, "frames_sent": self.frames_sent, "sync_p50_us": float(p50),
+                "sync_p99_us": float(p99), "sync_p999_us": float(p999), "sync_max_us": float(d.max())}
+
+    def _device(self, node: str) -> "_Device":
+        return next(d for d in self._devices if d.map.name == node)
+
     def inject_fault(self, node: str) -> None:
         """Put an amplifier into the CiA 402 fault state (cleared by a fault-reset controlword)."""
-        next(d for d in self._devices if d.map.name == node).fault = True
+        self._device(node).fault = True
 
     def device_state(self, node: str) -> str:
-        d = next(d for d in self._devices if d.map.name == node)
+        d = self._device(node)
         return "fault" if d.fault else d.state
 
     # ---- bus handlers (notifier thread)
@@ -314,6 +413,7 @@ class CanEmulator:
                     self.commands.append((self.syncs, sig, v))
 
     def _on_sync(self, can_id: int, data: bytearray, ts: float) -> None:
+        self.sync_times.append(time.monotonic())
         st = self.stepper
         if self.syncs > 0:
             for j, sig in enumerate(self.inputs):
@@ -339,3 +439,251 @@ class CanEmulator:
             for pdo, buf in dev.tpdos:
                 pdo.encode([values.get(e.signal, 0.0) for e in pdo.entries], buf)
                 net.send_message(pdo.cob_id, buf[:pdo.size])
+                self.frames_sent += 1
+
+
+# --------------------------------------------------------------------------- in its own process
+def default_priority() -> int:
+    """One above this process's real-time priority, else 51 (one above the loop's default 50)."""
+    try:
+        if os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR):
+            return min(99, os.sched_getparam(0).sched_priority + 1)
+    except (OSError, AttributeError):
+        pass
+    return 51
+
+
+def _set_priority(priority: int) -> str:
+    """Best effort: SCHED_FIFO at ``priority``, else the scheduler inherited; say which."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (OSError, AttributeError):
+        try:
+            return {os.SCHED_FIFO: "SCHED_FIFO", os.SCHED_RR: "SCHED_RR"}.get(os.sched_getscheduler(0), "SCHED_OTHER")
+        except (OSError, AttributeError):
+            return "SCHED_OTHER"
+
+
+def _child(cfg: dict, rig: Rig | None, can_sock: socket.socket, ctl: socket.socket) -> int:
+    """The emulator process's work: build the devices, say ready (or why not), serve."""
+    import gc
+    import signal
+
+    from drivers.canpair import PairBus
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C reaches the process group: the parent decides
+    cfg = dict(cfg)
+    try:
+        if rig is None:
+            from plant.rig import loads_rig
+
+            rig = loads_rig(cfg["rig_toml"])
+        priority = cfg.pop("priority", None) or default_priority()
+        emu = CanEmulator(rig, {}, **{k: v for k, v in cfg.items() if k != "rig_toml"})
+        bus = PairBus("emulator", sock=can_sock)
+    except Exception as exc:   # the parent reports it as the driver's open error
+        ctl.send(json.dumps({"error": f"{type(exc).__name__}: {exc}"}).encode())
+        return 1
+    sched = _set_priority(priority)
+    gc.freeze()   # the plant's and canopen's objects are never collected: no pause scans them
+    ctl.send(json.dumps({"ready": True, "pid": os.getpid(), "scheduler": sched}).encode())
+    emu.serve(bus, ctl)
+    return 0
+
+
+def serve_main(argv: list[str] | None = None) -> int:
+    """Entry of a spawned emulator process: ``serve_main([can_fd, control_fd])``; the
+    configuration arrives as the first message on the control socket."""
+    can_fd, ctl_fd = (int(a) for a in (argv if argv is not None else sys.argv[1:3]))
+    ctl = socket.socket(fileno=ctl_fd)
+    cfg = json.loads(ctl.recv(1 << 20) or b"null")
+    if cfg is None:
+        return 0
+    return _child(cfg, None, socket.socket(fileno=can_fd), ctl)
+
+
+def _reap(pid: int, timeout: float) -> int | None:
+    """Wait for child ``pid`` to exit (SIGKILL after ``timeout``); its exit status."""
+    try:
+        fd = os.pidfd_open(pid)
+    except (AttributeError, OSError):
+        fd = None
+    try:
+        if fd is not None and not select.select((fd,), (), (), timeout)[0]:
+            os.kill(pid, 9)
+        _, status = os.waitpid(pid, 0)
+        return os.waitstatus_to_exitcode(status)
+    except ChildProcessError:
+        return None
+    finally:
+        if fd is not None:
+            os.close(fd)
+
+
+class EmulatorProcess:
+    """The device emulator in a child process, on a socket-pair bus (:mod:`drivers.canpair`).
+
+    :meth:`start` creates the child, waits for it to say ready (plant kernels
+    loaded) and returns this process's end of the bus. The child is a
+    ``fork`` of this process when only one thread runs here (the loop
+    process opens its driver before it starts its other threads): it inherits
+    the imported modules and the loaded numba kernels and is ready in
+    milliseconds. With other threads running a fork could inherit a lock held
+    by one of them, so then it is spawned fresh (``python -c
+    'drivers.emulator.serve_main()'`` with the two sockets' file descriptors,
+    the rig and options sent as JSON; seconds of imports). The other methods
+    are requests over the control socket,
+    answered between two frames (for tests and rehearsals; not for the hot
+    path). A request is answered after every frame sent before it (the child
+    takes the frames queued on the bus before it reads the control socket), so
+    a test never waits for the emulator to catch up. The child ends when asked (:meth:`stop`), when either socket closes
+    (this process exited, even by ``kill -9``), and is killed after a timeout.
+
+    Parameters: as :class:`CanEmulator`; ``priority``: ask for SCHED_FIFO at
+    this priority (None: :func:`default_priority`); ``start_timeout_s``: the
+    child's start-up (Python, numpy, the plant's kernels) must finish in this.
+    """
+
+    def __init__(self, rig: Rig, *, map_file: str | None = None, effects: list[str] | tuple[str, ...] = (),
+                 seed: int | None = None, noise: bool = True, silence_after: int | None = None,
+                 priority: int | None = None, start_timeout_s: float = 20.0):
+        from plant.rig import dumps_rig
+
+        self.rig = rig
+        self._cfg = {"rig_toml": dumps_rig(rig), "map_file": map_file, "effects": list(effects), "seed": seed,
+                     "noise": noise, "silence_after": silence_after, "priority": priority}
+        self.start_timeout_s = start_timeout_s
+        self.pid: int | None = None
+        self.returncode: int | None = None
+        self.bus = None
+        self._ctl: socket.socket | None = None
+        self._lock = threading.Lock()
+        self.info: dict[str, Any] = {}
+
+    def start(self):
+        """Create the child and return this side's bus (a :class:`drivers.canpair.PairBus`)."""
+        from drivers.canpair import pair
+
+        bus, far = pair("driver")
+        ctl, ctl_far = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self._ctl, self.bus = ctl, bus
+        try:
+            if threading.active_count() == 1 and hasattr(os, "fork"):
+                self._fork(far, ctl_far)
+            else:
+                self._spawn(far, ctl_far)
+            ctl.settimeout(self.start_timeout_s)
+            try:
+                reply = json.loads(ctl.recv(1 << 16) or b'{"error": "the emulator process exited at start"}')
+            except socket.timeout:
+                reply = {"error": f"the emulator process was not ready within {self.start_timeout_s:g} s"}
+            ctl.settimeout(None)
+            if "error" in reply:
+                raise RuntimeError(f"device emulator: {reply['error']}")
+        except BaseException:
+            self.stop()
+            raise
+        self.info = reply
+        return bus
+
+    def _fork(self, far: socket.socket, ctl_far: socket.socket) -> None:
+        pid = os.fork()
+        if pid == 0:   # the child: never return into the parent's code
+            code = 1
+            try:
+                self.bus._sock.close()
+                self._ctl.close()
+                code = _child(self._cfg, self.rig, far, ctl_far)
+            except BaseException:
+                log.exception("device emulator process failed")
+            finally:
+                os._exit(code)
+        far.close()
+        ctl_far.close()
+        self.pid = pid
+        self.info["start"] = "fork"
+
+    def _spawn(self, far: socket.socket, ctl_far: socket.socket) -> None:
+        root = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ)
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        try:
+            proc = subprocess.Popen(
+                [sys.executable, "-c", "import sys; from drivers.emulator import serve_main; "
+                                       "sys.exit(serve_main())", str(far.fileno()), str(ctl_far.fileno())],
+                pass_fds=(far.fileno(), ctl_far.fileno()), env=env, stdin=subprocess.DEVNULL, cwd=root)
+        finally:
+            far.close()
+            ctl_far.close()
+        self.pid = proc.pid
+        self._ctl.send(json.dumps(self._cfg).encode())
+        self.info["start"] = "spawn"
+
+    def _call(self, op: str, **kw: Any) -> Any:
+        with self._lock:
+            if self._ctl is None:
+                raise RuntimeError("device emulator: not running")
+            self._ctl.settimeout(10.0)
+            self._ctl.send(json.dumps({"op": op, **kw}).encode())
+            reply = json.loads(self._ctl.recv(1 << 20) or b'{"error": "the emulator process is gone"}')
+        if "error" in reply:
+            raise RuntimeError(f"device emulator: {reply['error']}")
+        return reply.get("value")
+
+    # ---- the same fault injection and inspection as CanEmulator, by request
+    def silence(self, on: bool = True) -> None:
+        self._call("silence", on=on)
+
+    def inject_fault(self, node: str) -> None:
+        self._call("fault", node=node)
+
+    def device_state(self, node: str) -> str:
+        return self._call("state", node=node)
+
+    def raw(self, node: str, index: int, sub: int = 0) -> int:
+        """A device's object-dictionary value (raw integer)."""
+        return self._call("raw", node=node, index=index, sub=sub)
+
+    def tpdo_signals(self, node: str) -> list[list[str]]:
+        """The signals of each TPDO the device transmits, from its own mapping parameters."""
+        return self._call("tpdo_signals", node=node)
+
+    def commands(self, n: int = 1) -> list[tuple[int, str, float]]:
+        """The last ``n`` commands received: (SYNC count, signal, value)."""
+        return [tuple(c) for c in self._call("commands", n=n)]
+
+    @property
+    def syncs(self) -> int:
+        return self._call("syncs")
+
+    def true_outputs(self) -> list[float]:
+        return self._call("true_outputs")
+
+    def timing(self) -> dict[str, Any]:
+        """:meth:`CanEmulator.timing` of the child."""
+        return self._call("timing")
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Ask the child to end, wait for it (kill it after ``timeout``); idempotent."""
+        ctl, self._ctl = self._ctl, None
+        if ctl is not None:
+            try:
+                ctl.settimeout(timeout)
+                ctl.send(b'{"op": "stop"}')
+                ctl.recv(1 << 16)
+            except OSError:
+                pass
+            ctl.close()
+        pid, self.pid = self.pid, None
+        if pid is not None:
+            self.returncode = _reap(pid, timeout)
+        if self.bus is not None:
+            self.bus.shutdown()
+            self.bus = None
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

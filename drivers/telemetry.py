@@ -10,7 +10,8 @@ Columns common to every rig kind come first: the cycle's time on the loop
 clock (``t``, s from the start of the experiment), the cycle index, the
 actual period since the previous cycle and the lateness of this cycle's
 start against its deadline (both s), so a delay in the data can be told from
-a delay in the loop.
+a delay in the loop, and the data age the driver reports (cycles: 0 fresh,
+1 one cycle old, ≥ 2 stale; :class:`drivers.base.Measurement`).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ COMMON = (
     Channel("cycle", "-", "loop cycle index"),
     Channel("period", "s", "actual period since the previous cycle"),
     Channel("lateness", "s", "start of this cycle after its deadline"),
+    Channel("data_age", "cycles", "age of the measurement: 0 fresh, 1 one cycle old, >= 2 stale (drivers.base)"),
 )
 
 FLEXIBLE_ARM = COMMON + (

@@ -17,8 +17,8 @@ late re-anchors the schedule instead of bursting to catch up (the plant's time
 is counted in cycles, so nothing is lost but wall-clock phase).
 
 Interlocks, each ending the experiment with a reason (``STOP_REASONS``):
-``driver-timeout`` after ``watchdog_cycles`` cycles in a row without fresh
-data; ``limit`` when a joint leaves its soft limits by more than
+``driver-timeout`` after ``watchdog_cycles`` cycles in a row of stale data
+(a measurement not fresh and not just one cycle old, ``Measurement.age``); ``limit`` when a joint leaves its soft limits by more than
 ``limit_margin``; ``error`` on a device fault, a non-finite measurement or
 command, or a controller exception. The stopping cycle writes zero to the
 driver and records that zero in its tick.
@@ -172,9 +172,11 @@ class LoopRunner:
         self._sp = self._ref[:n_sp]         # view: the setpoint recorded in the tick
         self._reference = None if setpoint is None else _Hold(setpoint)
         self._inbox: collections.deque = collections.deque()
+        self._tell_age = hasattr(controller, "data_age")   # a controller with this attribute is told each cycle
         self._stop: tuple[str, str] | None = None
         cols = telemetry.index(self.kind)
         self._row = np.full(len(cols), np.nan)
+        self._age_col = cols["data_age"]
         self._c = cols
         if self._arm:
             from plant.flexarm.model import arm_model
@@ -228,6 +230,7 @@ class LoopRunner:
                 self.notify("refused", {"kind": "gains", "t": t, "cycle": self.cycles, "error": str(exc)})
                 return
             self.controller = new
+            self._tell_age = hasattr(new, "data_age")
             self.notify("applied", {"kind": "gains", "t": t, "cycle": self.cycles, "payload": cmd.payload})
 
     def _halt(self, reason: str, detail: str) -> None:
@@ -252,7 +255,10 @@ class LoopRunner:
 
         m = self.driver.read()
         y = m.y
-        if m.fresh:
+        age = 0 if m.fresh else (1 if m.age == 1 else max(2, m.age))   # a bare fresh = False is stale
+        if self._tell_age:
+            self.controller.data_age = age
+        if m.fresh or age == 1:   # one cycle old (a device answering late) is not stale
             self._stale_run = 0
         else:
             self._stale_run += 1
@@ -295,6 +301,7 @@ class LoopRunner:
             np.clip(u, self._nlim, self._lim, out=u)
         self.driver.write(self._cmd)
 
+        self._row[self._age_col] = age
         self._tick(t, lateness, period, y, u)
         self.cycles += 1
         end = clock.now()

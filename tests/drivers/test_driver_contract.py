@@ -99,6 +99,10 @@ def test_canopen_path_reproduces_the_sim_driver(rig_name, channel):
     bias = np.zeros(n_u) if n_u == 1 else np.array([0.0, 0.0, rig.link3.mass * rig.gravity])
     step = {"theta": 2 * np.pi / 16384, "theta_dot": 0.005, "eps": 2.5e-7} if n_u == 1 else None
     with sim, can_:
+        # the driver's bring-up SYNC (drivers.canopen: the start of the data-age count) moved the emulated
+        # plant by one period at zero command: the reference takes the same step
+        sim.read()
+        sim.write(Command(np.zeros(n_u)))
         worst = np.zeros(n_outputs(rig))
         for k in range(300):
             a, b = sim.read().y.copy(), can_.read()

@@ -25,16 +25,18 @@ def test_amplifier_is_enabled_in_cyclic_synchronous_torque(channel):
     with drv:
         emu = drv.emulator
         assert emu.device_state("amplifier") == "operation enabled"
-        amp = next(d for d in emu._devices if d.map.name == "amplifier")
-        assert amp.raw(0x6060) == cm.MODE_CYCLIC_SYNC_TORQUE and amp.raw(0x6076) == 1096
+        assert emu.raw("amplifier", 0x6060) == cm.MODE_CYCLIC_SYNC_TORQUE and emu.raw("amplifier", 0x6076) == 1096
         drv.read()
         drv.write(Command(np.array([0.3])))
         drv.read()
-        assert emu.commands[-1][1:] == ("torque", pytest.approx(0.3, abs=0.0006))
+        assert emu.commands()[-1][1:] == ("torque", pytest.approx(0.3, abs=0.0006))
         assert cm.statusword_state(int(drv.aux("amplifier.statusword"))) == "operation enabled"
-    # close: zero torque applied, then the amplifier is shut down
-    assert emu.commands[-1][1:] == ("torque", 0.0)
-    assert emu.device_state("amplifier") == "ready to switch on"
+        # close: zero torque applied, then the amplifier is shut down (asked before the emulator stops)
+        drv._emu = None
+        drv.close()
+        assert emu.commands()[-1][1:] == ("torque", 0.0)
+        assert emu.device_state("amplifier") == "ready to switch on"
+        emu.stop()
 
 
 def test_disabled_amplifier_produces_no_torque(channel):
@@ -75,8 +77,7 @@ def test_pdo_layout_follows_the_mapping_written_by_sdo(tmp_path, channel):
                                        "emulator": {"noise": False}})
     sim = make_driver("sim", ARM, {"noise": False})
     with drv, sim:
-        daq = next(d for d in drv.emulator._devices if d.map.name == "daq")
-        assert [e.signal for e in daq.tpdos[0][0].entries] == ["theta_dot", "eps3", "eps2", "eps1"]
+        assert drv.emulator.tpdo_signals("daq") == [["theta_dot", "eps3", "eps2", "eps1"]]
         for _ in range(100):
             a, b = sim.read().y.copy(), drv.read().y
             u = Command(np.array([0.4]))

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -257,17 +256,14 @@ def test_canopen_watchdog_zero_torque_within_five_cycles(channel):
     r, clock, ticks = runner(driver=drv, setpoint=np.array([0.3]), watchdog_cycles=3)
     try:
         cycle(r, clock, 200)
-        assert emu.commands[-1][2] != 0.0
+        assert emu.commands(1)[-1][2] != 0.0
         emu.silence()
         silent_at = emu.syncs
         while r.run_once():
             clock.sleep_until(r.deadline)
         assert r.stop_reason == "driver-timeout"
-        last_sync = emu.syncs
-        deadline = time.monotonic() + 5      # the emulator's thread logs the final RPDO
-        while not any(s == last_sync for s, _, _ in emu.commands) and time.monotonic() < deadline:
-            time.sleep(0.005)
-        after = [(s, v) for s, sig, v in emu.commands if s > silent_at]
+        # the emulator answers a request after every frame sent before it: the final RPDO is logged
+        after = [(s, v) for s, sig, v in emu.commands(50) if s > silent_at]
         assert after and after[-1][1] == 0.0 and after[-1][0] - silent_at <= 5
         assert all(v != 0.0 for s, v in after[:-1]), "the zero comes from the watchdog, not before"
         assert ticks.col("flexible_arm", "torque")[-1] == 0.0
