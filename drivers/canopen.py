@@ -51,9 +51,14 @@ class EmulatorOptions(DriverOptions):
     seed: int | None = Field(None, ge=0)
     noise: bool = True
     silence_after: int | None = Field(None, ge=1, description="fault injection: go silent after this many SYNCs")
-    priority: int | None = Field(None, ge=1, le=99, description="SCHED_FIFO priority of the emulator process, best "
-                                 "effort (None: one above the opening process's real-time priority, else 51, one "
-                                 "above the loop's default: it stands in for hardware, which never waits for a CPU)")
+    map_file: str | None = Field(None, description="the emulated devices' factory mapping (None: the driver's "
+                                                   "map_file); differs from the driver's to rehearse configure_pdos")
+    reply_delay_ms: float = Field(0.0, ge=0, le=1000, description="fault injection: answer each SYNC this much later "
+                                                                  "(a slow device), ms")
+    priority: int | None = Field(None, ge=0, le=99, description="SCHED_FIFO priority of the emulator process, best "
+                                 "effort (0: SCHED_OTHER; None: one above the opening process's real-time priority, "
+                                 "else 51, one above the loop's default: it stands in for hardware, which never "
+                                 "waits for a CPU)")
     start_timeout_s: float = Field(20.0, gt=0, le=120, description="the emulator process must be ready in this")
     stats_file: str | None = Field(None, description="at close, write the run's timing statistics (SYNC intervals "
                                                      "at the device, stale cycles, late and lost frames) here, JSON")
@@ -139,8 +144,9 @@ class CanopenDriver(Driver):
             e = o.emulator
             from drivers.emulator import EmulatorProcess
 
-            self._emu = EmulatorProcess(self.rig, map_file=o.map_file, effects=e.effects, seed=e.seed, noise=e.noise,
-                                        silence_after=e.silence_after, priority=e.priority,
+            self._emu = EmulatorProcess(self.rig, map_file=e.map_file or o.map_file, effects=e.effects, seed=e.seed, noise=e.noise,
+                                        silence_after=e.silence_after, reply_delay_ms=e.reply_delay_ms,
+                                        priority=e.priority,
                                         start_timeout_s=e.start_timeout_s)
             try:
                 self._bus = self._emu.start()
@@ -271,7 +277,7 @@ class CanopenDriver(Driver):
         #: per TPDO, the number of the SYNC its last frame answers (its k-th frame answers the k-th SYNC)
         self._answers = [0] * k
         self._seen = [True] * k      # a frame of the TPDO since the last SYNC
-        self._quiet = [False] * k    # none in the whole SYNC interval before the last SYNC
+        self._quiet = [0] * k        # whole SYNC intervals in a row without one
         self._tpdo_node = [ni for (_, _, _, ni) in sorted(self._tpdo.values(), key=lambda h: h[2])]
         self._vals = np.zeros(self._ny + len(aux))
         self._aux = aux
@@ -367,8 +373,10 @@ class CanopenDriver(Driver):
         Age by counting (CiA 301 transmission type 1: one frame per TPDO per SYNC, in order on the bus):
         the n-th frame of a TPDO answers the n-th SYNC, so a device answering later than the wait
         is one cycle old, not fresh. The count is anchored at open (one SYNC, answered by every
-        TPDO, :meth:`_anchor`) and re-anchored at the newest SYNC after a whole SYNC interval without
-        a frame of that TPDO (a device that fell silent answers the SYNC it hears next)."""
+        TPDO, :meth:`_anchor`) and re-anchored at the newest SYNC after two whole SYNC intervals
+        without a frame of that TPDO (a device that fell silent answers the SYNC it hears next; one
+        answering within two periods never leaves two intervals empty). A device that skips exactly
+        one answer is from then on counted one cycle old: wrong on the safe side."""
         hit = self._tpdo.get(msg.arbitration_id)
         if hit is None:
             return -1
@@ -383,8 +391,8 @@ class CanopenDriver(Driver):
             return -1
         pdo.decode_into(msg.data, self._vals, slots)
         self._received += 1
-        n = self._syncs if self._quiet[k] else min(self._answers[k] + 1, self._syncs)
-        self._quiet[k] = False
+        n = self._syncs if self._quiet[k] >= 2 else min(self._answers[k] + 1, self._syncs)
+        self._quiet[k] = 0
         self._seen[k] = True
         self._answers[k] = n
         return self._syncs - n
@@ -400,7 +408,7 @@ class CanopenDriver(Driver):
                 self._late += 1
         seen, quiet = self._seen, self._quiet
         for k in range(len(seen)):
-            quiet[k] = not seen[k]
+            quiet[k] = 0 if seen[k] else quiet[k] + 1
             seen[k] = False
         self._syncs += 1
         try:

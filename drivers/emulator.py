@@ -226,7 +226,7 @@ class CanEmulator:
 
     def __init__(self, rig: Rig, bus_config: dict[str, Any], *, map_file: str | None = None,
                  effects: list[str] | tuple[str, ...] = (), seed: int | None = None, noise: bool = True,
-                 silence_after: int | None = None):
+                 silence_after: int | None = None, reply_delay_ms: float = 0.0):
         from plant.simulate import Stepper
 
         self.rig, self.bus_config = rig, dict(bus_config)
@@ -241,6 +241,9 @@ class CanEmulator:
         self.sync_times = array.array("d")
         self.frames_sent = 0
         self.silence_after = silence_after
+        #: answer each SYNC this much later (a slow device; served by :meth:`serve` only)
+        self.reply_delay = reply_delay_ms / 1000.0
+        self._due: collections.deque = collections.deque()   # (time.monotonic() due, COB-ID, data)
         self.silent = False
         #: (sync count, signal, value) of every command received, newest last
         self.commands: collections.deque = collections.deque(maxlen=20000)
@@ -270,7 +273,11 @@ class CanEmulator:
         fds = [bus.fileno()] + ([control.fileno()] if control is not None else [])
         try:
             while self._network is not None:
-                r, _, _ = select.select(fds, (), (), 1.0)
+                wait = 1.0 if not self._due else max(0.0, self._due[0][0] - time.monotonic())
+                r, _, _ = select.select(fds, (), (), wait)
+                while self._due and self._due[0][0] <= time.monotonic():
+                    _, cob, data = self._due.popleft()
+                    net.send_message(cob, data)
                 if bus.fileno() in r:
                     while (msg := bus.recv(0.0)) is not None:
                         net.notify(msg.arbitration_id, msg.data, msg.timestamp)
@@ -438,7 +445,10 @@ class CanEmulator:
             values["statusword"] = dev.statusword
             for pdo, buf in dev.tpdos:
                 pdo.encode([values.get(e.signal, 0.0) for e in pdo.entries], buf)
-                net.send_message(pdo.cob_id, buf[:pdo.size])
+                if self.reply_delay > 0:
+                    self._due.append((self.sync_times[-1] + self.reply_delay, pdo.cob_id, bytes(buf[:pdo.size])))
+                else:
+                    net.send_message(pdo.cob_id, buf[:pdo.size])
                 self.frames_sent += 1
 
 
@@ -454,8 +464,11 @@ def default_priority() -> int:
 
 
 def _set_priority(priority: int) -> str:
-    """Best effort: SCHED_FIFO at ``priority``, else the scheduler inherited; say which."""
+    """Best effort: SCHED_FIFO at ``priority`` (0: SCHED_OTHER), else the scheduler inherited; say which."""
     try:
+        if priority == 0:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+            return "SCHED_OTHER"
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
         return f"SCHED_FIFO {priority}"
     except (OSError, AttributeError):
@@ -479,7 +492,8 @@ def _child(cfg: dict, rig: Rig | None, can_sock: socket.socket, ctl: socket.sock
             from plant.rig import loads_rig
 
             rig = loads_rig(cfg["rig_toml"])
-        priority = cfg.pop("priority", None) or default_priority()
+        priority = cfg.pop("priority", None)
+        priority = default_priority() if priority is None else priority
         emu = CanEmulator(rig, {}, **{k: v for k, v in cfg.items() if k != "rig_toml"})
         bus = PairBus("emulator", sock=can_sock)
     except Exception as exc:   # the parent reports it as the driver's open error
@@ -547,12 +561,13 @@ class EmulatorProcess:
 
     def __init__(self, rig: Rig, *, map_file: str | None = None, effects: list[str] | tuple[str, ...] = (),
                  seed: int | None = None, noise: bool = True, silence_after: int | None = None,
-                 priority: int | None = None, start_timeout_s: float = 20.0):
+                 reply_delay_ms: float = 0.0, priority: int | None = None, start_timeout_s: float = 20.0):
         from plant.rig import dumps_rig
 
         self.rig = rig
         self._cfg = {"rig_toml": dumps_rig(rig), "map_file": map_file, "effects": list(effects), "seed": seed,
-                     "noise": noise, "silence_after": silence_after, "priority": priority}
+                     "noise": noise, "silence_after": silence_after, "reply_delay_ms": reply_delay_ms,
+                     "priority": priority}
         self.start_timeout_s = start_timeout_s
         self.pid: int | None = None
         self.returncode: int | None = None

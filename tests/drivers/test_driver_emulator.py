@@ -92,10 +92,12 @@ def test_silent_node_makes_measurements_stale(channel):
         assert drv.read().fresh
         drv.emulator.silence()
         m = drv.read()
-        assert not m.fresh
+        assert not m.fresh and m.age == 1
+        m = drv.read()
+        assert not m.fresh and m.age == 2
         h = drv.health()
         assert h.state == "stale" and "amplifier" in h.detail and "daq" in h.detail
-        drv.emulator.silence(False)
+        drv.emulator.silence(False)   # two SYNC intervals without a frame: the count restarts at the next
         for _ in range(3):
             m = drv.read()
         assert m.fresh and drv.health().ok
@@ -136,3 +138,66 @@ def test_emulate_can_command_serves_a_driver(channel):
         assert fresh == 50
     finally:
         t.join(5)
+
+
+def test_emulator_runs_in_its_own_process_and_is_reaped(channel):
+    import os
+
+    drv = make_driver("canopen", ARM, {"emulator": {}, "response_timeout_ms": 50})
+    with drv:
+        emu = drv.emulator
+        assert emu.info["pid"] != os.getpid()
+        assert sum(drv.read().fresh for _ in range(20)) == 20
+    assert emu.pid is None and emu.returncode == 0
+
+
+def test_late_replies_are_one_cycle_old_not_fresh_and_not_stale():
+    """A device answering 75 ms after each SYNC while the driver waits 50 ms: every sample after the
+    first is the previous SYNC's answer (data age 1), and the loop's watchdog does not trip on it."""
+    from server.loop import FakeClock, LoopRunner
+
+    drv = make_driver("canopen", ARM, {"response_timeout_ms": 50, "emulator": {"reply_delay_ms": 75}})
+    with drv:
+        ages = []
+        for _ in range(12):
+            m = drv.read()
+            ages.append(m.age)
+            assert not m.fresh
+        assert ages[1:] == [1] * 11
+        clock = FakeClock()
+        r = LoopRunner(drv, _Zero(), ARM.sampling.period, clock, rig=ARM, watchdog_cycles=2)
+        for _ in range(10):
+            assert r.run_once(), r.stop_detail
+        assert r.stale == 0
+
+
+class _Zero:
+    def step(self, y, r):
+        return np.zeros(1)
+
+
+def test_wrong_frame_length_names_the_cob_id(tmp_path):
+    """configure_pdos = false and a device whose factory TPDO1 holds only the statusword (2 bytes,
+    not the 6 the mapping file expects): the driver refuses at bring-up, naming COB-ID 0x181."""
+    from plant.tomlio import dumps_toml
+
+    doc = tomllib.loads(cm.default_map_path().read_text())
+    doc["sync"]["configure_pdos"] = False
+    driver_map = tmp_path / "driver.toml"
+    driver_map.write_text(dumps_toml(doc))
+    amp = doc["flexible_arm"]["nodes"]["amplifier"]
+    amp["tpdo"][0]["entries"] = amp["tpdo"][0]["entries"][:1]
+    amp["tpdo"][0]["entries"].append({"object": 0x6064, "subindex": 0, "type": "i32", "signal": "theta",
+                                      "scale": 1.0})
+    amp["tpdo"].append({"number": 3, "cob_id": 0x381, "entries": [
+        {"object": 0x6041, "subindex": 0, "type": "u16", "signal": "status_copy"}]})
+    factory = tmp_path / "factory.toml"
+    # the factory mapping: TPDO1 is the statusword alone (the device's own 0x1A00)
+    amp["tpdo"][0]["entries"] = amp["tpdo"][0]["entries"][:1]
+    amp["tpdo"][2]["entries"] = [{"object": 0x6064, "subindex": 0, "type": "i32", "signal": "theta"}]
+    factory.write_text(dumps_toml(doc))
+    drv = make_driver("canopen", ARM, {"map_file": str(driver_map), "response_timeout_ms": 50,
+                                       "emulator": {"map_file": str(factory)}})
+    with pytest.raises(Exception, match=r"0x181.*2 data byte\(s\); the mapping expects 6"):
+        drv.open()
+    assert not drv.is_open
