@@ -120,7 +120,9 @@ class CanopenDriver(Driver):
 
     @classmethod
     def check(cls, rig: Rig, options: CanopenOptions) -> None:
-        cm.load_map(options.map_file, rig.kind, cls._n_gauges(rig))
+        m = cm.load_map(options.map_file, rig.kind, cls._n_gauges(rig))
+        if options.bitrate is not None:   # the cyclic frames must fit in the period (docs/canopen.md)
+            cm.check_bus_load(m, options.bitrate, rig.sampling.period)
         if options.emulator is not None:
             from plant.simulate import truth_for
 

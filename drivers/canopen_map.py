@@ -337,3 +337,35 @@ def load_map(path: str | Path | None, kind: str, n_gauges: int = 3) -> CanMap:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"map_file = {str(p)!r}: is not valid TOML: {exc}") from None
     return parse_map(doc, kind, n_gauges, source=str(p))
+
+
+# --------------------------------------------------------------------------- bus load
+def frame_bits(n_bytes: int, extended: bool = False) -> int:
+    """Worst-case bits of one CAN 2.0 data frame with ``n_bytes`` data bytes, stuff bits included.
+
+    Base frame: 47 bits of overhead + 8·n data bits, of which the 34 + 8·n bits from
+    SOF to CRC can carry a stuff bit every 4 bits (extended frame: 67 overhead, 54 + 8·n
+    stuffable). 8 bytes: 135 bits (base), 160 (extended)."""
+    over, stuffable = (67, 54) if extended else (47, 34)
+    return over + 8 * n_bytes + (stuffable + 8 * n_bytes - 1) // 4
+
+
+def cycle_bits(m: CanMap) -> tuple[int, int]:
+    """(frames, worst-case bits) the cyclic traffic of one period puts on the bus:
+    the SYNC, every RPDO and every TPDO."""
+    sizes = [0] + [p.size for n in m.nodes for p in n.rpdos + n.tpdos]
+    return len(sizes), sum(frame_bits(b) for b in sizes)
+
+
+def check_bus_load(m: CanMap, bitrate: int, period: float, limit: float = 1.0) -> float:
+    """Fraction of the period the cyclic frames occupy at ``bitrate``; raises
+    :class:`~plant.errors.InputError` when it exceeds ``limit``."""
+    frames, bits = cycle_bits(m)
+    load = bits / (bitrate * period)
+    if load > limit:
+        raise InputError(f"bitrate = {bitrate}: the bus is too slow: {frames} frames per cycle ({bits} bits worst "
+                         f"case, with stuffing) take {bits / bitrate * 1e3:.3g} ms at {bitrate} bit/s, the period is "
+                         f"{period * 1e3:.3g} ms ({load:.0%} of it; at most {limit:.0%}). Raise the bit rate, lower "
+                         "the rig's sampling rate or map fewer/shorter PDOs")
+    return load
+

@@ -153,3 +153,28 @@ def test_unreadable_map_file(tmp_path):
     bad.write_text("[sync\n")
     with pytest.raises(InputError, match="not valid TOML"):
         cm.load_map(bad, "flexible_arm")
+
+
+def test_frame_bits_worst_case():
+    """CAN 2.0 base frame: 47 overhead bits + 8n, stuff bits over SOF..CRC (34 + 8n bits) at most
+    one per 4 after the first: 8 bytes → 111 + 24 = 135 bits; an empty SYNC → 47 + 8 = 55."""
+    assert cm.frame_bits(8) == 135 and cm.frame_bits(0) == 55
+    assert cm.frame_bits(8, extended=True) == 160
+
+
+def test_bus_too_slow_is_refused_with_the_numbers():
+    m = cm.load_map(None, "scara")
+    frames, bits = cm.cycle_bits(m)
+    assert frames == 1 + 3 + 6
+    assert cm.check_bus_load(m, 1_000_000, 1e-3) == pytest.approx(bits / 1000)
+    with pytest.raises(InputError, match=r"bitrate = 500000: the bus is too slow: 10 frames per cycle"):
+        cm.check_bus_load(m, 500_000, 1e-3)
+
+
+def test_driver_check_refuses_a_slow_bus():
+    from drivers.registry import check_driver
+    from plant.rig import load_rig
+
+    with pytest.raises(InputError, match="too slow"):
+        check_driver("canopen", load_rig("chula2-default"), {"bitrate": 250_000})
+    check_driver("canopen", load_rig("chula2-default"), {"bitrate": 1_000_000})
