@@ -182,10 +182,9 @@ class CanopenDriver(Driver):
     def _anchor(self) -> None:
         """One SYNC, and every mapped TPDO must answer it within ``sdo_timeout_s``: a bring-up
         check (transmission type, mapping) and the start of the data-age count (:meth:`_take`)."""
-        m = self._m
-        self.read()
+        self.read()   # its fault (a statusword not yet received reads 0) is not this check's business
         deadline = time.monotonic() + self.options.sdo_timeout_s
-        while min(self._answers) < self._syncs and m.fault is None:
+        while min(self._answers) < self._syncs and self._length_fault is None:
             left = deadline - time.monotonic()
             msg = self._bus.recv(left) if left > 0 else None
             if msg is None:
@@ -454,8 +453,16 @@ class CanopenDriver(Driver):
             self._state = "open"
         m.fault = self._length_fault
         for name, sl in self._status_slots:
-            if sl >= 0 and cm.statusword_state(int(self._vals[sl])) == "fault":
-                m.fault = f"amplifier {name!r} reports the CiA 402 fault state (statusword 0x{int(self._vals[sl]):04X})"
+            if sl < 0:
+                continue
+            sw = int(self._vals[sl])
+            st = cm.statusword_state(sw)
+            if st == "fault":
+                m.fault = f"amplifier {name!r} reports the CiA 402 fault state (statusword 0x{sw:04X})"
+                self._state = "fault"
+            elif st != "operation enabled":   # STO lost, quick stop, disabled by its own input: no torque follows
+                m.fault = (f"amplifier {name!r} left operation enabled: it is {st!r} (statusword 0x{sw:04X}); "
+                           "the command is stopped")
                 self._state = "fault"
         if m.fault is not None and self._state != "fault":
             self._state = "fault"

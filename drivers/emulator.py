@@ -309,6 +309,9 @@ class CanEmulator:
             if op == "fault":
                 self.inject_fault(req["node"])
                 return {}
+            if op == "set_state":
+                self.set_state(req["node"], req["state"])
+                return {}
             if op == "state":
                 return {"value": self.device_state(req["node"])}
             if op == "raw":
@@ -382,6 +385,13 @@ class CanEmulator:
     def inject_fault(self, node: str) -> None:
         """Put an amplifier into the CiA 402 fault state (cleared by a fault-reset controlword)."""
         self._device(node).fault = True
+
+    def set_state(self, node: str, state: str) -> None:
+        """Move an amplifier to a CiA 402 state by itself (``"switch on disabled"``: the STO input
+        lost; ``"quick stop active"``: its quick-stop input), as a drive does without a controlword."""
+        if state not in cm.STATUSWORD:
+            raise ValueError(f"state {state!r}: one of {', '.join(cm.STATUSWORD)}")
+        self._device(node).state = state
 
     def device_state(self, node: str) -> str:
         d = self._device(node)
@@ -655,6 +665,9 @@ class EmulatorProcess:
 
     def device_state(self, node: str) -> str:
         return self._call("state", node=node)
+
+    def set_state(self, node: str, state: str) -> None:
+        self._call("set_state", node=node, state=state)
 
     def raw(self, node: str, index: int, sub: int = 0) -> int:
         """A device's object-dictionary value (raw integer)."""

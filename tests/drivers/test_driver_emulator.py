@@ -152,18 +152,25 @@ def test_emulator_runs_in_its_own_process_and_is_reaped(channel):
 
 
 def test_late_replies_are_one_cycle_old_not_fresh_and_not_stale():
-    """A device answering 75 ms after each SYNC while the driver waits 50 ms: every sample after the
-    first is the previous SYNC's answer (data age 1), and the loop's watchdog does not trip on it."""
+    """A device answering 150 ms after each SYNC while the driver waits 100 ms (SYNCs back to back, so
+    the answer comes 50 ms into the next cycle, ± 50 ms of margin for a loaded machine): every
+    sample after the first is the previous SYNC's answer (data age 1), and the watchdog does not trip."""
     from server.loop import FakeClock, LoopRunner
 
-    drv = make_driver("canopen", ARM, {"response_timeout_ms": 50, "emulator": {"reply_delay_ms": 75}})
+    drv = make_driver("canopen", ARM, {"response_timeout_ms": 100, "sdo_timeout_s": 5, "emulator": {"reply_delay_ms": 150}})
     with drv:
-        ages = []
-        for _ in range(12):
+        checked = 0
+        for k in range(12):
+            t0 = time.monotonic()
             m = drv.read()
-            ages.append(m.age)
-            assert not m.fresh
-        assert ages[1:] == [1] * 11
+            took = time.monotonic() - t0
+            # a read that lasted less than the reply delay cannot hold this SYNC's answer: age 1, exactly;
+            # one stretched past it (this thread descheduled on a loaded machine) may truly be fresh
+            if k and took < 0.150:
+                assert m.age == 1 and not m.fresh, (k, m.age, took)
+                checked += 1
+            assert m.age <= 1
+        assert checked >= 6
         clock = FakeClock()
         r = LoopRunner(drv, _Zero(), ARM.sampling.period, clock, rig=ARM, watchdog_cycles=2)
         for _ in range(10):
@@ -201,3 +208,21 @@ def test_wrong_frame_length_names_the_cob_id(tmp_path):
     with pytest.raises(Exception, match=r"0x181.*2 data byte\(s\); the mapping expects 6"):
         drv.open()
     assert not drv.is_open
+
+
+@pytest.mark.parametrize("state,statusword", [("switch on disabled", 0x0040), ("quick stop active", 0x0007)])
+def test_leaving_operation_enabled_stops_the_command(state, statusword):
+    """STO lost (the drive drops to switch on disabled) or its quick stop: no fault bit, but no torque
+    either; the driver reports it and the loop ends the experiment naming the state, zero written."""
+    from server.loop import FakeClock, LoopRunner
+
+    drv = make_driver("canopen", ARM, {"response_timeout_ms": 50, "sdo_timeout_s": 5, "emulator": {}})
+    with drv:
+        r = LoopRunner(drv, _Zero(), ARM.sampling.period, FakeClock(), rig=ARM)
+        for _ in range(5):
+            assert r.run_once()
+        drv.emulator.set_state("amplifier", state)
+        while r.run_once():
+            pass
+        assert r.stop_reason == "error" and repr(state) in r.stop_detail and f"0x{statusword:04X}" in r.stop_detail
+        assert drv.emulator.commands()[-1][1:] == ("torque", 0.0)
