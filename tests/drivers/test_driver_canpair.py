@@ -52,9 +52,11 @@ def test_frames_cross_a_process_in_order_and_the_end_is_seen():
     far.close()
     try:
         sent = [(i, bytes([i & 0xFF] * (i % 9))) for i in range(0x100, 0x300)]
-        for i, data in sent:
-            bus.send(can.Message(arbitration_id=i, data=data, is_extended_id=False))
-        got = [bus.recv(10.0) for _ in sent]
+        got = []
+        for j in range(0, len(sent), 32):   # in bursts: both queues are bounded (a CAN controller's too)
+            for i, data in sent[j:j + 32]:
+                bus.send(can.Message(arbitration_id=i, data=data, is_extended_id=False))
+            got += [bus.recv(10.0) for _ in sent[j:j + 32]]
         assert [(m.arbitration_id - 1, bytes(m.data)) for m in got] == sent
         bus.send(can.Message(arbitration_id=0x7FF, is_extended_id=False))
         assert os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1]) == 0
