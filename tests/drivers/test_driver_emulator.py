@@ -25,16 +25,18 @@ def test_amplifier_is_enabled_in_cyclic_synchronous_torque(channel):
     with drv:
         emu = drv.emulator
         assert emu.device_state("amplifier") == "operation enabled"
-        amp = next(d for d in emu._devices if d.map.name == "amplifier")
-        assert amp.raw(0x6060) == cm.MODE_CYCLIC_SYNC_TORQUE and amp.raw(0x6076) == 1096
+        assert emu.raw("amplifier", 0x6060) == cm.MODE_CYCLIC_SYNC_TORQUE and emu.raw("amplifier", 0x6076) == 1096
         drv.read()
         drv.write(Command(np.array([0.3])))
         drv.read()
-        assert emu.commands[-1][1:] == ("torque", pytest.approx(0.3, abs=0.0006))
+        assert emu.commands()[-1][1:] == ("torque", pytest.approx(0.3, abs=0.0006))
         assert cm.statusword_state(int(drv.aux("amplifier.statusword"))) == "operation enabled"
-    # close: zero torque applied, then the amplifier is shut down
-    assert emu.commands[-1][1:] == ("torque", 0.0)
-    assert emu.device_state("amplifier") == "ready to switch on"
+        # close: zero torque applied, then the amplifier is shut down (asked before the emulator stops)
+        drv._emu = None
+        drv.close()
+        assert emu.commands()[-1][1:] == ("torque", 0.0)
+        assert emu.device_state("amplifier") == "ready to switch on"
+        emu.stop()
 
 
 def test_disabled_amplifier_produces_no_torque(channel):
@@ -75,8 +77,7 @@ def test_pdo_layout_follows_the_mapping_written_by_sdo(tmp_path, channel):
                                        "emulator": {"noise": False}})
     sim = make_driver("sim", ARM, {"noise": False})
     with drv, sim:
-        daq = next(d for d in drv.emulator._devices if d.map.name == "daq")
-        assert [e.signal for e in daq.tpdos[0][0].entries] == ["theta_dot", "eps3", "eps2", "eps1"]
+        assert drv.emulator.tpdo_signals("daq") == [["theta_dot", "eps3", "eps2", "eps1"]]
         for _ in range(100):
             a, b = sim.read().y.copy(), drv.read().y
             u = Command(np.array([0.4]))
@@ -91,10 +92,12 @@ def test_silent_node_makes_measurements_stale(channel):
         assert drv.read().fresh
         drv.emulator.silence()
         m = drv.read()
-        assert not m.fresh
+        assert not m.fresh and m.age == 1
+        m = drv.read()
+        assert not m.fresh and m.age == 2
         h = drv.health()
         assert h.state == "stale" and "amplifier" in h.detail and "daq" in h.detail
-        drv.emulator.silence(False)
+        drv.emulator.silence(False)   # two SYNC intervals without a frame: the count restarts at the next
         for _ in range(3):
             m = drv.read()
         assert m.fresh and drv.health().ok
@@ -135,3 +138,91 @@ def test_emulate_can_command_serves_a_driver(channel):
         assert fresh == 50
     finally:
         t.join(5)
+
+
+def test_emulator_runs_in_its_own_process_and_is_reaped(channel):
+    import os
+
+    drv = make_driver("canopen", ARM, {"emulator": {}, "response_timeout_ms": 50})
+    with drv:
+        emu = drv.emulator
+        assert emu.info["pid"] != os.getpid()
+        assert sum(drv.read().fresh for _ in range(20)) == 20
+    assert emu.pid is None and emu.returncode == 0
+
+
+def test_late_replies_are_one_cycle_old_not_fresh_and_not_stale():
+    """A device answering 150 ms after each SYNC while the driver waits 100 ms (SYNCs back to back, so
+    the answer comes 50 ms into the next cycle, ± 50 ms of margin for a loaded machine): every
+    sample after the first is the previous SYNC's answer (data age 1), and the watchdog does not trip."""
+    from server.loop import FakeClock, LoopRunner
+
+    drv = make_driver("canopen", ARM, {"response_timeout_ms": 100, "sdo_timeout_s": 5, "emulator": {"reply_delay_ms": 150}})
+    with drv:
+        checked = 0
+        for k in range(12):
+            t0 = time.monotonic()
+            m = drv.read()
+            took = time.monotonic() - t0
+            # a read that lasted less than the reply delay cannot hold this SYNC's answer: age 1, exactly;
+            # one stretched past it (this thread descheduled on a loaded machine) may truly be fresh
+            if k and took < 0.150:
+                assert m.age == 1 and not m.fresh, (k, m.age, took)
+                checked += 1
+            assert m.age <= 1
+        assert checked >= 6
+        clock = FakeClock()
+        r = LoopRunner(drv, _Zero(), ARM.sampling.period, clock, rig=ARM, watchdog_cycles=2)
+        for _ in range(10):
+            assert r.run_once(), r.stop_detail
+        assert r.stale == 0
+
+
+class _Zero:
+    def step(self, y, r):
+        return np.zeros(1)
+
+
+def test_wrong_frame_length_names_the_cob_id(tmp_path):
+    """configure_pdos = false and a device whose factory TPDO1 holds only the statusword (2 bytes,
+    not the 6 the mapping file expects): the driver refuses at bring-up, naming COB-ID 0x181."""
+    from plant.tomlio import dumps_toml
+
+    doc = tomllib.loads(cm.default_map_path().read_text())
+    doc["sync"]["configure_pdos"] = False
+    driver_map = tmp_path / "driver.toml"
+    driver_map.write_text(dumps_toml(doc))
+    amp = doc["flexible_arm"]["nodes"]["amplifier"]
+    amp["tpdo"][0]["entries"] = amp["tpdo"][0]["entries"][:1]
+    amp["tpdo"][0]["entries"].append({"object": 0x6064, "subindex": 0, "type": "i32", "signal": "theta",
+                                      "scale": 1.0})
+    amp["tpdo"].append({"number": 3, "cob_id": 0x381, "entries": [
+        {"object": 0x6041, "subindex": 0, "type": "u16", "signal": "status_copy"}]})
+    factory = tmp_path / "factory.toml"
+    # the factory mapping: TPDO1 is the statusword alone (the device's own 0x1A00)
+    amp["tpdo"][0]["entries"] = amp["tpdo"][0]["entries"][:1]
+    amp["tpdo"][2]["entries"] = [{"object": 0x6064, "subindex": 0, "type": "i32", "signal": "theta"}]
+    factory.write_text(dumps_toml(doc))
+    drv = make_driver("canopen", ARM, {"map_file": str(driver_map), "response_timeout_ms": 50,
+                                       "emulator": {"map_file": str(factory)}})
+    with pytest.raises(Exception, match=r"0x181.*2 data byte\(s\); the mapping expects 6"):
+        drv.open()
+    assert not drv.is_open
+
+
+@pytest.mark.parametrize("state,statusword", [("switch on disabled", 0x0040), ("quick stop active", 0x0007)])
+def test_leaving_operation_enabled_stops_the_command(state, statusword):
+    """STO lost (the drive drops to switch on disabled) or its quick stop: no fault bit, but no torque
+    either; the driver reports it and the loop ends the experiment naming the state, zero written."""
+    from server.loop import FakeClock, LoopRunner
+
+    drv = make_driver("canopen", ARM, {"response_timeout_ms": 50, "sdo_timeout_s": 5, "emulator": {}})
+    with drv:
+        r = LoopRunner(drv, _Zero(), ARM.sampling.period, FakeClock(), rig=ARM)
+        for _ in range(5):
+            assert r.run_once()
+        drv.emulator.set_state("amplifier", state)
+        while r.run_once():
+            pass
+        assert r.stop_reason == "error" and repr(state) in r.stop_detail and f"0x{statusword:04X}" in r.stop_detail
+        assert drv.emulator.commands()[-1][1:] == ("torque", 0.0)
