@@ -293,7 +293,8 @@ RANGES: dict[str, Range] = {
     "arm.thickness": Range(1e-5, 0.1, "m"),
     "arm.youngs_modulus": Range(1e6, 1e12, "Pa"),
     "arm.density": Range(10.0, 25000.0, "kg/m³"),
-    "hub.inertia": Range(1e-9, 100.0, "kg m²"),
+    # a braked (locked) hub is modelled as a very large inertia (identify, tests: 1e5–1e6 kg m²)
+    "hub.inertia": Range(1e-9, 1e9, "kg m²"),
     "tip.mass": Range(0.0, 100.0, "kg"),
     "tip.inertia": Range(0.0, 10.0, "kg m²"),
     "motor.torque_constant": Range(1e-4, 100.0, "N m/A"),

@@ -62,6 +62,19 @@ def test_plugin_through_the_entry_point_group(tmp_path, monkeypatch):
     monkeypatch.syspath_prepend(str(tmp_path))
     monkeypatch.syspath_prepend(str(ROOT / "examples" / "armlab_cogging_plugin"))
     importlib.invalidate_caches()
+    # the plugin lives only as long as this test: later tests see the built-ins alone
+    import plant.effects as registry
+
+    saved = dict(registry.REGISTRY)
+    monkeypatch.setattr(registry, "_plugins_loaded", registry._plugins_loaded)
+    try:
+        _plugin_case()
+    finally:
+        registry.REGISTRY.clear()
+        registry.REGISTRY.update(saved)
+
+
+def _plugin_case() -> None:
     assert "cogging" in load_plugins(force=True)
     truth = apply_effects(RIG, [parse_effect("cogging:amplitude=0.05,periods=24")])
     assert len(truth.user_terms) == 1

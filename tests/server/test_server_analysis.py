@@ -84,7 +84,8 @@ def test_analysis_job_on_a_recorded_session(app_client, friction_run):
         if c.get(f"/api/sessions/{sid}", headers=VI).json().get("end_reason"):
             break
         time.sleep(0.05)
-    r = c.post(f"/api/sessions/{sid}/analysis", headers=VI)
+    # a viewer's analysis is computed and shown, not stored (server.analysis_jobs); the operator's is stored
+    r = c.post(f"/api/sessions/{sid}/analysis", headers=OP)
     assert r.status_code == 202 and r.json()["state"] in ("queued", "running")
     job = _wait_job(c, r.json()["id"])
     assert job["state"] == "done", job
