@@ -71,14 +71,27 @@ def test_lifecycle_read_write(driver_name, rig_name, channel):
             cmd.u[:] = [20.0, 5.0, rig.link3.mass * rig.gravity + 10.0]
         drv.write(cmd)
         fresh = 0
+        hub_rate = 0.0
         for _ in range(200):
             m2 = drv.read()
             fresh += m2.fresh
+            hub_rate += m2.y[1] / 200
             drv.write(cmd)
         assert m2 is m, "read() reuses its Measurement"
         assert fresh >= 190
         if rig.kind == "flexible_arm":
-            assert m.y[0] > 0.01 and m.y[1] > 0.5          # positive torque turns the hub positively
+            # positive torque turns the hub positively. Reference: the rigid body, J_T = I_h + rho*A*L^3/3
+            # + M*L^2 + J_p = 0.1819 kg m^2 for this rig, theta(T) = tau*T^2/(2 J_T) = 0.055 rad and mean
+            # hub rate over [0, T] tau*T/(2 J_T) = 0.275 rad/s at T = 0.2 s (measured 0.058 rad, 0.29 rad/s;
+            # tach noise on the mean 0.15/sqrt(200) = 0.011 rad/s). The rate is checked as a mean: the light
+            # hub (I_h/J_T = 1.4 %) swings by about +-1 rad/s at the 9.4 Hz mode about that ramp, so a single
+            # sample of theta_dot(T) is an arbitrary phase of it (0.04 rad/s converged, 0.14 with 2 pinned-free
+            # modes, 0.63 with 2 clamped-free: the old 'theta_dot(T) > 0.5' held only by that truncation error).
+            a = rig.arm
+            J_T = rig.hub.inertia + a.rho_a * a.length**3 / 3 + rig.tip.mass * a.length**2 + rig.tip.inertia
+            T = 200 * rig.sampling.period
+            assert m.y[0] > 0.5 * cmd.u[0] * T**2 / (2 * J_T)
+            assert hub_rate > 0.5 * cmd.u[0] * T / (2 * J_T)
         else:
             assert m.y[0] > 0.001 and m.y[2] > 0.5 * rig.link3.stroke   # joint 1 turns, the quill rises
     assert not drv.is_open

@@ -78,12 +78,19 @@ def test_pdo_layout_follows_the_mapping_written_by_sdo(tmp_path, channel):
     sim = make_driver("sim", ARM, {"noise": False})
     with drv, sim:
         assert drv.emulator.tpdo_signals("daq") == [["theta_dot", "eps3", "eps2", "eps1"]]
+        worst = peak = 0.0
         for _ in range(100):
             a, b = sim.read().y.copy(), drv.read().y
+            worst = max(worst, np.abs(a - b)[1:].max())
+            peak = max(peak, abs(b[1]))
             u = Command(np.array([0.4]))
             sim.write(u)
             drv.write(u)
-        assert np.abs(a - b)[1:].max() < 0.003 and abs(b[1]) > 0.1
+        # every sample agrees within the codec's quantum (theta_dot 0.005 rad/s: 0.0025 rounding), and the
+        # tachometer channel, now first in the PDO, carries a signal far above that: the hub rate peaks at
+        # 0.87 rad/s in 0.1 s at 0.4 N m (9.4 Hz swing of the light hub about tau*t/J_T). Not the last
+        # sample: theta_dot(0.1 s) is near a zero crossing of that swing (-0.004 rad/s converged).
+        assert worst < 0.003 and peak > 0.1
 
 
 def test_silent_node_makes_measurements_stale(channel):
