@@ -32,44 +32,75 @@ def register(sub: argparse._SubParsersAction) -> None:
     ls.add_argument("--limit", type=int, default=50)
     ls.add_argument("--offset", type=int, default=0)
     ls.add_argument("--json", action="store_true", help="print one JSON object")
-    ls.set_defaults(func=run_list)
+    ls.set_defaults(func=_store_errors(run_list))
 
     ex = ss.add_parser("export", help="write a session as CSV (spec format), Parquet, MAT or its rig TOML")
     ex.add_argument("id", help="session id (or a unique prefix)")
     ex.add_argument("--format", choices=FORMATS, default="csv")
     ex.add_argument("--out", help="output file (default: the suggested name in the current folder; '-' stdout)")
-    ex.set_defaults(func=run_export)
+    ex.set_defaults(func=_store_errors(run_export))
 
     im = ss.add_parser("import", help="import a rig TOML and a measurement CSV as a session")
     im.add_argument("--rig", required=True, help="rig TOML file or built-in rig name")
     im.add_argument("--data", required=True, help="measurement CSV (spec format)")
     im.add_argument("--user", default=None, help="who is importing (stored with the session)")
-    im.set_defaults(func=run_import)
+    im.set_defaults(func=_store_errors(run_import))
 
 
 def _store(args: argparse.Namespace):
-    from sessions.store import SessionStore
+    from sessions.store import SessionStore, StoreUnavailable
 
     import sqlalchemy as sa
 
     from plant.errors import InputError
 
-    url = args.database_url or os.environ.get("ARMLAB_DATABASE_URL") or None
-    name = "--database-url" if args.database_url else "ARMLAB_DATABASE_URL"
-    data_dir = args.data_dir or os.environ.get("ARMLAB_DATA_DIR") or "var"
+    url, name, data_dir = _where(args)
     try:
         return SessionStore.from_url(url, data_dir)
     except (sa.exc.ArgumentError, sa.exc.NoSuchModuleError, ImportError) as exc:
         raise InputError(f"{name} = {_shown(url)!r}: not a usable SQLAlchemy URL ({exc}); give e.g. "
                          "postgresql+psycopg://user@host:5432/armlab, or leave it unset for SQLite in the "
                          "data folder") from None
+    except StoreUnavailable as exc:   # the store's one-line reason (an unreachable database, missing tables)
+        raise _unavailable(args, exc.reason) from None
     except sa.exc.SQLAlchemyError as exc:
         first = (str(getattr(exc, "orig", None) or exc).strip().splitlines() or [""])[0]
-        where = f"{name} = {_shown(url)!r}" if url else f"the SQLite store in {data_dir}"
-        raise InputError(f"{where}: cannot open the session store ({first}); check that the database "
-                         "is running and reachable, and the URL's user, host, port and database") from None
+        raise _unavailable(args, first) from None
     except OSError as exc:
         raise InputError(f"--data-dir / ARMLAB_DATA_DIR = {data_dir!r}: {exc.strerror or exc}") from None
+
+
+def _where(args: argparse.Namespace) -> tuple[str | None, str, str]:
+    """The database URL, the name it was given under, and the data folder."""
+    url = args.database_url or os.environ.get("ARMLAB_DATABASE_URL") or None
+    name = "--database-url" if args.database_url else "ARMLAB_DATABASE_URL"
+    return url, name, args.data_dir or os.environ.get("ARMLAB_DATA_DIR") or "var"
+
+
+def _unavailable(args: argparse.Namespace, why: str):
+    """The one-line error for a store that cannot be opened or was lost (password hidden)."""
+    from plant.errors import InputError
+
+    url, name, data_dir = _where(args)
+    where = f"{name} = {_shown(url)!r}" if url else f"the SQLite store in {data_dir}"
+    return InputError(f"{where}: cannot open the session store ({why}); check that the database "
+                      "is running and reachable, and the URL's user, host, port and database")
+
+
+def _store_errors(run):
+    """A command whose store becomes unavailable after it was opened fails with the same one line."""
+    import functools
+
+    @functools.wraps(run)
+    def guarded(args: argparse.Namespace) -> int:
+        from sessions.store import StoreUnavailable
+
+        try:
+            return run(args)
+        except StoreUnavailable as exc:
+            raise _unavailable(args, exc.reason) from None
+
+    return guarded
 
 
 def _shown(url: str | None) -> str | None:

@@ -57,12 +57,58 @@ def test_an_unreachable_database_hides_the_password(tmp_path):
 
 
 def test_a_failed_start_up_is_one_line_and_the_traceback_comes_with_debug(tmp_path):
-    url = "postgresql+psycopg://someone@127.0.0.1:1/armlab"
-    p = armlab(tmp_path, "serve", "--port", "0", ARMLAB_DATABASE_URL=url)
-    one_error_line(p, "serve", "the server did not start", "OperationalError", "ARMLAB_DATABASE_URL",
+    # a data folder that cannot be created (its parent is a file): the lifespan's SQLite store fails.
+    # (An unreachable database is no start-up failure: the server runs without it, see the next test.)
+    (tmp_path / "a-file").write_text("")
+    data_dir = str(tmp_path / "a-file" / "var")
+    p = armlab(tmp_path, "serve", "--port", "0", ARMLAB_DATA_DIR=data_dir)
+    one_error_line(p, "serve", "the server did not start", "NotADirectoryError", data_dir, "ARMLAB_DATA_DIR",
                    "--debug", status=1)
-    p = armlab(tmp_path, "serve", "--port", "0", "--debug", ARMLAB_DATABASE_URL=url)
+    p = armlab(tmp_path, "serve", "--port", "0", "--debug", ARMLAB_DATA_DIR=data_dir)
     assert p.returncode == 1 and "Traceback (most recent call last)" in p.stderr
+
+
+def test_serve_with_an_unreachable_database_starts_and_reports_the_store_unavailable(tmp_path):
+    """Nothing listens on 127.0.0.1:1: ``serve`` starts anyway, /api/status says why the store is not ok
+    (without the password) and the session routes answer 503."""
+    import json
+    import queue
+    import threading
+    import urllib.error
+
+    port = _free_port()
+    url = "postgresql+psycopg://someone:hunter2@127.0.0.1:1/armlab"
+    proc = subprocess.Popen([sys.executable, "-m", "armlab", "serve", "--port", str(port)],
+                            env=env(tmp_path, ARMLAB_DATABASE_URL=url), cwd=tmp_path,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    got: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [got.put(ln) for ln in proc.stdout], daemon=True).start()
+    lines: list[str] = []
+    auth = {"Authorization": f"Bearer {VIEWER}"}
+    try:
+        while not any("Application startup complete" in ln for ln in lines):   # events, each within 240 s
+            assert proc.poll() is None or not got.empty(), "".join(lines)
+            lines.append(got.get(timeout=240))
+        req = urllib.request.Request(f"http://127.0.0.1:{port}/api/status", headers=auth)
+        with urllib.request.urlopen(req, timeout=60) as r:
+            store = json.load(r)["store"]
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(urllib.request.Request(f"http://127.0.0.1:{port}/api/sessions", headers=auth),
+                                   timeout=60)
+        assert refused.value.code == 503
+        detail = json.load(refused.value)["detail"]
+    finally:   # a clean shutdown also ends the warm loop process; killed if it does not come
+        proc.terminate()
+        try:
+            proc.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=60)
+    assert store["ok"] is False and store["backend"] == "postgresql", store
+    assert store["reason"].startswith("cannot connect:") and "127.0.0.1" in store["reason"], store
+    assert "the session store is unavailable" in detail, detail
+    for text in (json.dumps(store), detail, "".join(lines)):
+        assert "hunter2" not in text
 
 
 @pytest.mark.parametrize("argv,words", [
