@@ -98,6 +98,14 @@ def bounded_route(limit: int) -> type[APIRoute]:
     return Bounded
 
 
+def _json_column(x: np.ndarray) -> list[float | None]:
+    """A float column as a JSON-ready list: finite values as floats, NaN and ±inf as ``None`` (null)."""
+    ok = np.isfinite(x)
+    if ok.all():
+        return x.tolist()
+    return [v if f else None for v, f in zip(x.tolist(), ok.tolist())]
+
+
 def make_router(store: SessionStore | Callable[[], SessionStore | None], require_viewer: Callable,
                 require_operator: Callable, *, max_upload_bytes: int = MAX_UPLOAD_BYTES,
                 software_version: str | None = None) -> APIRouter:
@@ -179,8 +187,9 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         data = np.concatenate(parts) if parts else np.empty((0, len(idx)))
         # a rendered response: FastAPI would encode a returned dict of up to 20,000 × channels floats on
         # the event loop; this route runs in a worker thread, so the encoding happens there
+        # A non-finite sample (an estimate with no estimator is NaN) is sent as JSON null: json refuses NaN
         return JSONResponse({"id": info["id"], "step": step, "n": seen,
-                             "columns": {c: data[:, j].tolist() for j, c in enumerate(want)}})
+                             "columns": {c: _json_column(data[:, j]) for j, c in enumerate(want)}})
 
     @router.get("/{session_id}/download", responses=_responses(401, 404, 422, 503), summary="Download as CSV (spec format), Parquet, MAT or the rig TOML")
     def download(session_id: str, _: Any = viewer,

@@ -8,8 +8,9 @@ its length:
     the measurement format of ``shared/spec/rig-and-data.md`` §1–2: ``# key:
     value`` metadata lines, one header row, one row per sample; ``t`` first,
     then the rig's measurement columns in the spec's order, then every other
-    tick column (loop timing, setpoints, estimates) as the extra columns the
-    spec allows. For a live session ``t`` is each cycle's scheduled time and
+    tick column (loop timing, data age, setpoints, estimates) as the extra
+    columns the spec allows, in a fixed order: ``t_loop`` first, then the
+    session's stored channel order (``drivers.telemetry``'s table). For a live session ``t`` is each cycle's scheduled time and
     ``t_loop`` the time it actually ran (see :func:`columns`). ``t`` has 16
     significant digits, other values 10. An extra column that is not finite
     in every sample (no estimator …) is left out and named in ``#
@@ -103,8 +104,11 @@ def write_file(store: SessionStore, session_id: str, fmt: str, path: str | os.Pa
 def columns(info: dict[str, Any]) -> tuple[list[str], list[int], bool]:
     """Download columns: names, the stored channel behind each, and whether ``t`` is re-gridded.
 
-    Order: ``t``, the spec's columns for the rig kind, then every other
-    channel as stored. A live session's ``t`` is when each cycle actually ran
+    Order: ``t``, the spec's columns for the rig kind, ``t_loop`` (live
+    sessions), then every other channel in the stored channel order (for a
+    live session the ``drivers.telemetry`` table: ``cycle, period, lateness,
+    data_age``, then the rig kind's remaining channels), so a new channel
+    never moves a required column. A live session's ``t`` is when each cycle actually ran
     (jittered by the loop's lateness), but a measurement file is uniformly
     sampled (spec §1, checked by ``parse_csv``); so downloads carry the
     cycle's scheduled time ``t − lateness`` as ``t`` and the stored time as

@@ -44,6 +44,7 @@ def _ticks(kind: str, seconds: float, seed: int) -> np.ndarray:
     X[:, col["t"]] = np.arange(n) * h + lateness      # as the loop: when the cycle actually ran
     X[:, col["lateness"]] = lateness
     X[:, col["period"]] = np.r_[h, np.diff(X[:, col["t"]])]
+    X[:, col["data_age"]] = 0.0                         # as the sim driver: every measurement fresh
     for c in rec.columns:
         if c in col:
             X[:, col[c]] = rec[c]

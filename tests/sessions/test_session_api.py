@@ -19,12 +19,15 @@ from fastapi.testclient import TestClient
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
+from drivers import telemetry
 from plant.measurement import parse_csv
 from plant.rig import builtin_rig_path, dumps_rig
 from plant.simulate import simulate
 from sessions.api import make_router
 from sessions.tables import CHUNKS, EVENTS, SESSIONS
 from sessiondata import ARM, live_meta, ticks, write_session
+
+C = telemetry.index("flexible_arm")   # column indices of a tick row, from the channel table
 
 OP, VIEW = "operator-token-1", "viewer-token-2"
 AS_OP = {"Authorization": f"Bearer {OP}"}
@@ -107,10 +110,11 @@ def test_samples_are_decimated_json_columns(client, store):
     assert r.status_code == 200
     body = r.json()
     assert body["step"] == 10 and body["n"] == 1000 and list(body["columns"]) == ["t", "theta"]
-    assert body["columns"]["theta"] == X[::10, 5].tolist()
-    r = client.get(f"/api/sessions/{sid}/samples", params={"t0": X[500, 0], "t1": X[599, 0], "max_points": 1000},
+    assert body["columns"]["theta"] == X[::10, C["theta"]].tolist()
+    r = client.get(f"/api/sessions/{sid}/samples", params={"t0": X[500, C["t"]], "t1": X[599, C["t"]], "max_points": 1000},
                    headers=AS_VIEW)
     assert r.json()["n"] == 100 and r.json()["columns"]["cycle"] == list(range(500, 600))
+    assert r.json()["columns"]["q1_hat"] == [None] * 100      # NaN (no estimator) is JSON null, as a response model gives
     assert client.get(f"/api/sessions/{sid}/samples", params={"channels": "nope"}, headers=AS_VIEW).status_code == 422
 
 
@@ -122,9 +126,9 @@ def test_downloads_stream_every_format(client, store):
     assert r.headers["content-disposition"].startswith('attachment; filename="flexarm-default-')
     assert parse_csv(r.text).n == 1000
     r = client.get(f"/api/sessions/{sid}/download", params={"format": "parquet"}, headers=AS_VIEW)
-    assert pq.read_table(io.BytesIO(r.content))["theta"].to_numpy().tolist() == X[:, 5].tolist()
+    assert pq.read_table(io.BytesIO(r.content))["theta"].to_numpy().tolist() == X[:, C["theta"]].tolist()
     r = client.get(f"/api/sessions/{sid}/download", params={"format": "mat"}, headers=AS_VIEW)
-    assert scipy.io.loadmat(io.BytesIO(r.content))["theta"][:, 0].tolist() == X[:, 5].tolist()
+    assert scipy.io.loadmat(io.BytesIO(r.content))["theta"][:, 0].tolist() == X[:, C["theta"]].tolist()
     r = client.get(f"/api/sessions/{sid}/download", params={"format": "toml"}, headers=AS_VIEW)
     assert r.text == dumps_rig(ARM)
     assert client.get(f"/api/sessions/{sid}/download", params={"format": "xlsx"}, headers=AS_VIEW).status_code == 422

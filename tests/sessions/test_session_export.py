@@ -21,8 +21,9 @@ from sessiondata import ARM, SCARA, live_meta, ticks, write_session
 
 NAMES = telemetry.names("flexible_arm")
 C = telemetry.index("flexible_arm")
+# the spec's columns first and exact, then t_loop, then the other channels in channel-table order
 ARM_CSV = ["t", "torque", "theta", "theta_dot", "eps1", "eps2", "eps3", "q1", "q2", "t_loop", "cycle", "period",
-           "lateness", "setpoint", "theta_hat"]
+           "lateness", "data_age", "setpoint", "theta_hat"]
 NAN_COLUMNS = ["q1_hat", "q2_hat", "theta_dot_hat", "q1_dot_hat", "q2_dot_hat"]
 
 

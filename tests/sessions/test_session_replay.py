@@ -65,7 +65,7 @@ def test_real_time_replay_sends_every_sample_once_in_order(store, session):
     sid, X = session
     msgs, clock = run(store, sid)
     assert msgs[0]["type"] == "hello" and msgs[0]["replay"] is True and msgs[0]["rate_hz"] == 1000.0
-    assert [c["name"] for c in msgs[0]["channels"]] == NAMES and msgs[0]["channels"][5] == {"name": "theta",
+    assert [c["name"] for c in msgs[0]["channels"]] == NAMES and msgs[0]["channels"][C["theta"]] == {"name": "theta",
                                                                                             "unit": "rad"}
     assert msgs[-1] == {"type": "end", "experiment": None, "session": sid, "replay": True,
                         "reason": "replay-finished", "detail": ""}
