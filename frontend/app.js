@@ -75,7 +75,9 @@ function learnEstopEndpoint(ep) {
   if (Date.now() - estopWarmedAt > ESTOP_WARM_MS && api.token) {
     // a GET with the token: its CORS preflight caches POST + Authorization, so the E-stop is one request
     estopWarmedAt = Date.now();
-    fetch(estopUrl, { headers: api.headers() }).catch(() => { estopWarmedAt = 0; });
+    // the body is read to its end: an unread body leaves the request open in the browser
+    // (the connection is not reusable for the E-stop, and the page never counts as idle)
+    fetch(estopUrl, { headers: api.headers() }).then((res) => res.text()).catch(() => { estopWarmedAt = 0; });
   }
 }
 
@@ -87,7 +89,9 @@ async function fireEstop() {
   if (estopUrl) {
     let res = null;
     try {
-      res = await fetch(estopUrl, { method: 'POST', headers: api.headers(), cache: 'no-store' });
+      // no `cache: 'no-store'`: Chromium skips its CORS preflight cache for such a request (a second
+      // round trip at the worst moment); a POST is never served from the HTTP cache anyway
+      res = await fetch(estopUrl, { method: 'POST', headers: api.headers() });
     } catch { res = null; }   // not reachable (a proxy in between, a firewall): the fallback below
     if (res && res.ok) return { via: 'endpoint', ...(await res.json()) };
     if (res && (res.status === 401 || res.status === 403)) {

@@ -15,12 +15,15 @@ def test_estop_button_reaches_the_dedicated_endpoint_in_one_request(server, page
     port = server.ok("GET", "/api/status")["estop_endpoint"]["port"]
     exp = server.ok("POST", "/api/experiments", json={"rig": "flexarm-default", "controller": "pd"})
     seen: list[tuple[str, str]] = []
+    finished: list[tuple[str, str]] = []
     page.on("request", lambda r: seen.append((r.method, r.url)))
+    page.on("requestfinished", lambda r: finished.append((r.method, r.url)))
     page.goto(server.url("/", OPERATOR))
     page.wait_for_selector("#exp-state[data-state=running]")
     endpoint = f"http://127.0.0.1:{port}/estop"
-    wait_until(lambda: ("GET", endpoint) in seen, what="the page to warm the E-stop endpoint")
-    page.wait_for_load_state("networkidle")
+    # the warm-up GET has been answered (its preflight, before it, is then in the preflight cache).
+    # Not "networkidle": the live page polls the server every second and never goes quiet for 500 ms.
+    wait_until(lambda: ("GET", endpoint) in finished, timeout=30, what="the page's warm-up GET of the E-stop endpoint")
     wait_until(lambda: server.ok("GET", "/api/status")["estop_endpoint"]["requests"].get("GET"),
                what="the warm-up GET to reach the endpoint")
     counts = server.ok("GET", "/api/status")["estop_endpoint"]["requests"]
