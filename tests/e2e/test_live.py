@@ -76,6 +76,7 @@ def test_live_run_setpoint_gains_estop(server, page):
     shot(page, "live-after-setpoint")
 
     # the gains panel refuses an unstable set with the server's message; the old gains stay
+    designed = server.ok("GET", f"/api/experiments/{exp_id}/gains")["gains"]
     page.select_option("#gains-mode", "gains")
     page.fill("#gains-json", f'{{"K": {THESIS_K}}}')
     page.click("#gains-apply")
@@ -85,7 +86,9 @@ def test_live_run_setpoint_gains_estop(server, page):
     assert msg == server_says["detail"][0]["msg"]
     assert "closed loop unstable" in msg and "largest closed-loop eigenvalue magnitude" in msg
     gains = server.ok("GET", f"/api/experiments/{exp_id}/gains")["gains"]
-    assert abs(gains["K"][0][0] - 39.251) < 0.01                        # still the default design
+    assert gains["K"] == designed["K"]                                  # still the default design
+    # (the default design depends on the rig's default mode set, 2 pinned-free modes since issue 14:
+    # docs/controllers.md's 39.251, … is for a rig file pinning clamped-free modes)
     shot(page, "live-gains-refused", full_page=True)
 
     # E-stop from the keyboard: Esc stops the run (reason estop) and latches
