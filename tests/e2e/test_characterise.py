@@ -104,7 +104,9 @@ def test_free_vibration_run_on_the_simulator(server, page):
     peaks = json.loads(page.get_attribute(".xyplot[data-peaks]", "data-peaks"))
     assert peaks == pytest.approx(f)
     table = page.inner_text("#modes-table")
-    assert "9.4" in table and "25.7" in table
+    # the model column (5 significant digits) shows the default rig's pinned-free frequencies;
+    # 25.7 was the second mode of the former clamped-free default (25.72 Hz)
+    assert f"\t{F_MODEL[0]:.4f}\t" in table and f"\t{F_MODEL[1]:.3f}\t" in table
     assert page.locator(".idresult canvas").count() >= 5          # spectrum, 2 decay lines, 2 shapes
     assert all(s["mac"] > 0.95 for s in res["free"]["shapes"])
     assert "explains the measurements" in page.inner_text("#corrections-note")
