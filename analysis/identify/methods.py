@@ -26,6 +26,10 @@ from plant.motor import motor_params
 from plant.rig import FlexArmRig
 
 HUB_SNR = 10.0  # θ̇ rings this far (amplitude ratio) above its noise: the hub turns in the modes
+# A braked hub's θ̇ is noise alone: the fitted ring's amplitude over its sd is then Rayleigh-distributed
+# (P(> 5) = exp(-5²/2) ≈ 4e-6), so a ring of 5× its noise is a hub that turns, however weakly a free hub
+# would ring (a heavy hub: 8.5× measured where a free hub would ring 9.6× is a free hub, not "cannot tell")
+HUB_SNR_MOVING = 5.0
 
 
 # --------------------------------------------------------------------------- free vibration
@@ -44,6 +48,9 @@ def _hub_state(rec: Record, spec, hub: str, rig: FlexArmRig) -> tuple[str, str]:
         snr = float(np.hypot(*coef)) / max(sd, 1e-300)
         if snr >= HUB_SNR:
             return "free", f"the hub rate rings with the strongest mode ({snr:.0f}× its noise)"
+        if snr >= HUB_SNR_MOVING:
+            return "free", (f"the hub rate rings with the strongest mode ({snr:.1f}× its noise; "
+                            "a braked hub would show noise alone)")
         # Would a free hub ring visibly at all? A heavy hub turns little in the hub-free modes: from the
         # exact hub-free mode nearest the peak, the hub rate a free hub would show beside the measured strain.
         ch = best.best().channel
