@@ -24,12 +24,14 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import uuid
 from typing import Any
 
 import numpy as np
 
 from armlab import __version__
 from plant.rig import dumps_rig, rig_digest
+from sessions.store import StoreUnavailable
 
 log = logging.getLogger(__name__)
 
@@ -75,14 +77,20 @@ class SessionRecording:
 
         self.owner = owner
         store = self.store = owner.store
-        self.session_id = store.create_session(session_meta(exp))
+        meta = session_meta(exp)
+        try:
+            self.session_id, pending = store.create_session(meta), None
+        except StoreUnavailable:   # the database is away: the recorder creates the session from its spool later
+            self.session_id, pending = uuid.uuid4().hex, meta
+            log.warning("experiment %s: the session store is unavailable; recording %s into the spool",
+                        exp.id, self.session_id)
         exp.session_id = self.session_id
         # chunks in flight to the writer: as many seconds as the ring holds, so storage that falls behind
         # for as long as the ring would survive (a loaded machine, a stalled web process) loses nothing
         chunk_s = 0.1
         budget = max(8, int(math.ceil(owner.buffer_seconds / chunk_s)))
         self.recorder = Recorder(store, self.session_id, list(exp.channels), chunk_seconds=chunk_s,
-                                 rate_hz=exp.rate_hz, max_queue_chunks=budget).start()
+                                 rate_hz=exp.rate_hz, max_queue_chunks=budget, meta=pending).start()
 
     def on_rows(self, rows: np.ndarray, first_seq: int, dropped: int) -> None:
         if len(rows):

@@ -163,3 +163,40 @@ def test_a_served_recording_survives_the_database_being_dropped_and_recreated(fr
         assert missing.isdisjoint(cyc.tolist()) and missing | set(cyc.tolist()) == set(range(int(cyc[-1]) + 1))
         assert store.verify(sid)["samples"] == n
         assert client.get("/api/status", headers=VI).json()["store"]["spooled_chunks"] == 0
+
+
+@pytest.mark.timeout(300)
+def test_an_experiment_started_while_the_database_is_away_is_recorded_when_it_returns(fresh_pg_database, tmp_path):
+    """The session row itself comes from the spool: nothing of a run started mid-outage is lost."""
+    from fastapi.testclient import TestClient
+    from srvhelp import VI, controllers, make_settings, start, stop_all
+
+    from server.app import create_app
+
+    url = fresh_pg_database
+    app = create_app(make_settings(tmp_path, database_url=url), controllers=controllers(), warm_loop=False)
+    with TestClient(app) as client:
+        drop_database(url)
+        # an idle store learns it is gone on its next use
+        wait_for(lambda: client.get("/api/sessions", headers=VI).status_code == 503, what="sessions answering 503")
+        assert client.get("/api/status", headers=VI).json()["store"]["ok"] is False
+        eid = start(client)
+        try:
+            sid = client.get(f"/api/experiments/{eid}", headers=VI).json()["session_id"]
+            assert sid, "the experiment is recorded although the store is away"
+            (rec,) = [c.recorder for c in app.state.manager.experiments[eid].consumers if hasattr(c, "recorder")]
+            wait_for(lambda: rec.stats.appended >= 500, what="half a second taken by the recorder")
+            assert client.get(f"/api/sessions/{sid}", headers=VI).status_code == 503
+            create_database(url)
+            wait_for(lambda: client.get(f"/api/sessions/{sid}", headers=VI).status_code == 200,
+                     what="the session created from the spool")
+        finally:
+            stop_all(client)
+        wait_for(lambda: client.get(f"/api/sessions/{sid}", headers=VI).json()["end_reason"] is not None,
+                 what="the session closed")
+        info = client.get(f"/api/sessions/{sid}", headers=VI).json()
+        st = rec.stats
+        assert info["end_reason"] == "stopped" and info["rig"] == "flexarm-default"
+        assert (st.appended, st.written, st.dropped) == (info["n_samples"], info["n_samples"], 0)
+        cyc = app.state.store.read_samples(sid)[1][:, 1].astype(np.int64)
+        assert np.all(np.diff(cyc) > 0)
