@@ -368,7 +368,8 @@ class LoopPool:
                 p = LoopProcess()
                 p.ready(max(300.0, self._take_wait_s))   # a cold numba cache on a loaded machine: minutes
             except Exception:   # the next take() spawns its own process and reports what fails
-                log.exception("warming a spare loop process failed")
+                if not (self._closed or sys.is_finalizing()):   # at exit the spare dies with its parent
+                    log.exception("warming a spare loop process failed")
                 p = None
             with self._lock:
                 keep = p is not None and not self._closed and self._spare is None
