@@ -105,6 +105,12 @@ class Driver(abc.ABC):
     Options: ClassVar[type[DriverOptions]] = DriverOptions
     #: One-line description for ``GET /api/drivers``.
     summary: ClassVar[str] = ""
+    #: What the plant's time is measured by. ``"wall"``: a real rig (or a device
+    #: emulator) moves on in real time, so a late cycle really sampled later and the
+    #: recording's schedule is its time axis. ``"cycles"``: a simulator that advances
+    #: its plant by exactly one period per cycle, so sample k is at k·T whatever the
+    #: wall clock did (``drivers.sim``); the analysis then reads time from ``cycle``.
+    physics_clock: ClassVar[str] = "wall"
 
     def __init__(self, rig: Rig, options: DriverOptions | None = None):
         self.rig = rig

@@ -67,6 +67,7 @@ class SimDriver(Driver):
 
     Options = SimOptions
     summary = "simulated rig: the physics core's plant with the spec's sensor models and optional effects"
+    physics_clock = "cycles"   # write() advances the plant by exactly one period
 
     def __init__(self, rig: Rig, options: SimOptions | None = None):
         super().__init__(rig, options)

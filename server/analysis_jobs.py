@@ -51,6 +51,32 @@ class JobNotFound(KeyError):
         return f"no analysis job {self.args[0]!r}"
 
 
+def _physics_clock(driver: str | None) -> str:
+    """``Driver.physics_clock`` of a session's driver; ``"wall"`` if it is not installed here."""
+    try:
+        from drivers.registry import driver_class
+
+        return str(getattr(driver_class(str(driver)), "physics_clock", "wall"))
+    except Exception:   # a session recorded with a driver this host lacks: judge it by its schedule
+        return "wall"
+
+
+def sample_times(driver: str | None, cols: dict[str, np.ndarray], h: float) -> np.ndarray:
+    """When each recorded sample was taken, s (shape (n,)), on the plant's own clock.
+
+    A real rig's sample is taken at its cycle's deadline, ``t − lateness``
+    (uniform while the loop keeps time). A simulator's plant moves one period
+    ``h`` per cycle, late or not (``drivers.base.Driver.physics_clock``), so its
+    time is the cycle count: a loaded machine's late cycles do not break it,
+    only lost samples do.
+    """
+    t = np.asarray(cols["t"], dtype=float)
+    if _physics_clock(driver) == "cycles" and "cycle" in cols and len(t):
+        cyc = np.asarray(cols["cycle"], dtype=float)
+        return t[0] + (cyc - cyc[0]) * h
+    return t - cols["lateness"] if "lateness" in cols else t.copy()
+
+
 def session_record(store: Any, session_id: str) -> tuple[Any, Record, dict]:
     """(rig as run, spec-format record, notes) of a stored session."""
     info = store.get_session(session_id)
@@ -59,12 +85,10 @@ def session_record(store: Any, session_id: str) -> tuple[Any, Record, dict]:
     if data.shape[0] == 0:
         raise InputError(f"session {session_id[:8]} holds no samples")
     col = {n: i for i, n in enumerate(names)}
-    t = data[:, col["t"]].copy()
-    if "lateness" in col:
-        t = t - data[:, col["lateness"]]
+    h = 1.0 / rig.sampling.rate
+    t = sample_times(info.get("driver"), {n: data[:, i] for n, i in col.items()}, h)
     notes: dict[str, Any] = {"samples": int(len(t))}
     dt = np.diff(t)
-    h = 1.0 / rig.sampling.rate
     breaks = np.flatnonzero(np.abs(dt - h) > 0.01 * h)
     if breaks.size:
         edges = np.concatenate([[0], breaks + 1, [len(t)]])

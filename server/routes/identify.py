@@ -75,17 +75,21 @@ def session_record(store: Any, info: dict[str, Any], t0: float | None = None, t1
     """The session's samples as a measurement Record on the scheduled sample times.
 
     A live session's ``t`` is when each cycle ran; ``t − lateness`` is the
-    cycle's deadline, uniformly spaced, as the CSV download gives it.
+    cycle's deadline, uniformly spaced, as the CSV download gives it; a
+    simulator's samples are one period apart per cycle
+    (:func:`server.analysis_jobs.sample_times`).
     """
     from plant.measurement import record_from_arrays
 
     names, data = store.read_samples(info["id"], t0, t1)
     if len(data) == 0:
         raise HTTPException(422, [{"loc": ["body", "t0"], "msg": "no samples in the chosen time range", "type": "value_error"}])
+    from server.analysis_jobs import sample_times
+
     col = {c: data[:, j] for j, c in enumerate(names)}
-    t = col.pop("t")
-    if "lateness" in col:
-        t = t - col["lateness"]
+    rate = info.get("rate_hz") or 0.0
+    t = sample_times(info.get("driver"), col, 1.0 / rate) if rate > 0 else col["t"] - col.get("lateness", 0.0)
+    col.pop("t")
     keep = {c: v for c, v in col.items() if c not in ("cycle", "period", "lateness") and np.all(np.isfinite(v))}
     return record_from_arrays(t, keep, {"session": info["id"]})
 

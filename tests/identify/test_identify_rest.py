@@ -144,3 +144,27 @@ def test_a_live_session_is_analysed_on_its_scheduled_times():
     rec = session_record(store, {"id": "s1"})
     assert np.allclose(rec.t, t_sched, atol=1e-12)
     assert list(rec.columns) == ["torque", "theta", "eps1"]  # loop timing and all-NaN channels left out
+
+
+def test_a_simulated_session_keeps_its_plant_clock_through_late_cycles():
+    """The sim plant moves one period per cycle (drivers.sim); a loaded machine's re-anchored schedule is not its time."""
+    from server.analysis_jobs import sample_times
+    from server.routes.identify import session_record
+
+    n, h = 3000, 1e-3
+    sched = np.arange(n) * h
+    sched[1000:] += 0.040          # the loop re-anchored twice: 40 ms, then 15 ms more, of wall clock skipped
+    sched[2000:] += 0.015
+    cols = ["t", "cycle", "period", "lateness", "torque", "theta", "eps1", "setpoint"]
+    data = np.column_stack([sched, np.arange(n), np.full(n, h), np.zeros(n), np.zeros(n), np.zeros(n),
+                            np.sin(np.arange(n) * h), np.zeros(n)])
+    store = SimpleNamespace(read_samples=lambda sid, t0, t1: (cols, data))
+    sim = session_record(store, {"id": "s1", "driver": "sim", "rate_hz": 1000.0})
+    assert np.allclose(np.diff(sim.t), h, atol=1e-12), "uniform: the plant's time is the cycle count"
+    real = session_record(store, {"id": "s2", "driver": "canopen", "rate_hz": 1000.0})
+    assert np.allclose(real.t, sched), "a real rig's samples stay where the schedule put them"
+    # a lost sample (a gap in the cycle count) still shows as a gap on the simulator's clock
+    cyc = np.delete(np.arange(n, dtype=float), np.s_[500:520])
+    t = sample_times("sim", {"t": np.zeros(len(cyc)), "cycle": cyc}, h)
+    assert np.isclose(t[500] - t[499], 21 * h)
+    assert np.allclose(sample_times("no-such-driver", {"t": sched, "lateness": np.zeros(n)}, h), sched)

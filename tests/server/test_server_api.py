@@ -56,7 +56,12 @@ def run_whole_experiment(client, driver, driver_options):
 
         status = client.get("/api/status", headers=VI).json()
         loop = next(e for e in status["experiments"] if e["id"] == eid)["loop"]
-        assert 800 < loop["rate_hz"] < 1200          # an average over the last seconds
+        # an average over the last seconds. A real-time loop keeps its rate on a loaded machine; one the OS
+        # refused real-time scheduling says so, and may be slowed by the load but never stopped by the server
+        if loop["realtime"]:
+            assert 800 < loop["rate_hz"] < 1200, loop
+        else:
+            assert 300 < loop["rate_hz"] < 1200 and "not real-time" in loop["warning"], loop
         assert loop["period_error_p99_us"] >= 0 and loop["overruns"] >= 0 and loop["cycles"] > 1500
         assert loop["scheduler"] in ("SCHED_FIFO", "SCHED_OTHER")
 

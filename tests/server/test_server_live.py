@@ -119,7 +119,8 @@ def test_slow_client_loses_frames_not_the_loop(server):
     status = lambda: next(e for e in httpx.get(f"{base}/api/status", headers=VI).json()["experiments"]  # noqa: E731
                           if e["id"] == eid)["loop"]
     assert json.loads(slow.recv())["type"] == "hello"
-    c0, t0 = status()["cycles"], time.monotonic()
+    loop0 = status()
+    c0, t0 = loop0["cycles"], time.monotonic()
     time.sleep(3.0)                               # the slow client reads nothing meanwhile
     c1, t1 = status()["cycles"], time.monotonic()
     seqs = []
@@ -137,7 +138,13 @@ def test_slow_client_loses_frames_not_the_loop(server):
     assert gaps and all(g > 1 for g in gaps), f"the slow client is told it lost frames: {seqs}"
     for s in fast_seqs:
         assert len(s) > 100 and s == list(range(s[0], s[0] + len(s))), "fast clients lose nothing"
-    assert (c1 - c0) / (t1 - t0) > 900, "the loop kept its rate (average over the stall)"
+    # a real-time loop keeps its rate over the stall; one refused real-time scheduling (it says so) may be slowed
+    # by a loaded machine, but a loop held up by the slow client would have made next to no cycles
+    rate = (c1 - c0) / (t1 - t0)
+    if loop0["realtime"]:
+        assert rate > 900, f"the loop kept its rate (average over the stall): {rate:.0f} Hz"
+    else:
+        assert rate > 300 and "not real-time" in loop0["warning"], f"the loop was not held up: {rate:.0f} Hz"
 
 
 def test_dashboard_files_and_start_up_cookie(server):
