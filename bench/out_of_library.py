@@ -24,37 +24,21 @@ import time
 
 import numpy as np
 
-FILE = '''
-[effect.drag]
-enters = "hub_torque"
-expression = "-c * theta_dot * abs(theta_dot)"
-params = { c = 0.001 }
-bounds = { c = [0.0, 1.0] }
-
-[effect.cogging]
-enters = "hub_torque"
-expression = "-a * sin(24 * theta)"
-params = { a = 0.005 }
-bounds = { a = [-0.5, 0.5] }
-
-[effect.cable]
-enters = "hub_torque"
-expression = "-k * theta"
-params = { k = 0.01 }
-bounds = { k = [-2.0, 2.0] }
-
-[effect.kgain]
-enters = "delivered_torque"
-expression = "-g * torque"
-params = { g = 0.05 }
-bounds = { g = [-0.9, 0.9] }
-
-[effect.eps2gain]
-enters = "eps2"
-expression = "g * eps2"
-params = { g = 0.05 }
-bounds = { g = [-0.9, 0.9] }
-'''
+# name -> (enters, expression, parameter, default, bounds): the user file of these effects (spec §3.2)
+EFFECTS = {
+    "drag": ("hub_torque", "-c * theta_dot * abs(theta_dot)", "c", 0.001, (0.0, 1.0)),
+    "cogging": ("hub_torque", "-a * sin(24 * theta)", "a", 0.005, (-0.5, 0.5)),
+    "cable": ("hub_torque", "-k * theta", "k", 0.01, (-2.0, 2.0)),
+    "kgain": ("delivered_torque", "-g * torque", "g", 0.05, (-0.9, 0.9)),
+    "eps2gain": ("eps2", "g * eps2", "g", 0.05, (-0.9, 0.9)),
+}
+FILE = "".join(f"""
+[effect.{name}]
+enters = "{enters}"
+expression = "{expr}"
+params = {{ {p} = {v} }}
+bounds = {{ {p} = [{lo}, {hi}] }}
+""" for name, (enters, expr, p, v, (lo, hi)) in EFFECTS.items())
 
 # name -> (parameter, value range, the §3.1 terms (expression, enters) of the right form)
 PHYSICS = {

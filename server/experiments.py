@@ -255,6 +255,26 @@ class ExperimentManager:
             return rig, f"accepted version {str(meta.get('digest', ''))[:12]} of {hit[1]}"
         return hit
 
+    def hub_inertias(self, rig: Rig) -> list[float]:
+        """The hub inertias (kg m²) the rig has been: this one's, and the lightest and heaviest of its
+        stored versions (``/api/rig-versions``); the design guard checks gains on each."""
+        out = {float(rig.hub.inertia)} if hasattr(rig, "hub") else set()
+        if not out:
+            return []
+        from analysis.identify.versions import RigVersions
+
+        versions = RigVersions(self.settings.data_dir / "rigs")
+        seen = []
+        try:
+            for meta in versions.list(rig.name):
+                v, _ = versions.get(rig.name, meta["digest"])
+                seen.append(float(v.hub.inertia))
+        except (InputError, OSError, KeyError, AttributeError):   # no versions, or not readable: the rig alone
+            pass
+        if seen:
+            out |= {min(seen), max(seen)}
+        return sorted(out)
+
     # ---- start
     async def start(self, body: dict[str, Any], user: str) -> Experiment:
         if self.estop["latched"]:
@@ -517,10 +537,22 @@ class ExperimentManager:
             new = await asyncio.to_thread(old.with_gains, gains, force=force)
         else:
             new = await asyncio.to_thread(old.with_weights, weights)
+        # the design guard (controllers.guard): stable for every hub the rig has been, and a tachometer gain
+        # below 2·J_eff/h; a 422 in words otherwise (typed gains may force it, as the nominal check)
+        robust = await asyncio.to_thread(self._robust, exp, new, "gains" if gains is not None else "weights",
+                                         force and gains is not None)
         out = jsonable(new.gains())
+        if robust:
+            out["robustness"] = jsonable(robust)
         exp.send(SetController(new, {"gains": out, "force": force, "weights": jsonable(weights)}))
         exp.controller = new
         return out
+
+    def _robust(self, exp: Experiment, ctl: Any, field: str, force: bool) -> list[dict[str, Any]]:
+        from controllers.guard import check_robust
+
+        return check_robust(ctl, self.hub_inertias(exp.rig), field=field, force=force,
+                            where=f"the hubs of rig {exp.rig.name!r} and its stored versions")
 
     def estop_now(self, by: str) -> dict[str, Any]:
         """Set the E-stop flag in every running experiment's ring, now, from any thread.

@@ -78,7 +78,7 @@ export const EXPERIMENTS = {
       return h('div', {},
         needs([
           ['gives', 'natural frequencies (fit, peak, half-power), damping ratios (three ways), mode shapes at the gauges against the model'],
-          ['hub', 'free (it turns freely after the release) or locked by a brake for a tap; the model\'s frequencies differ: hub free 9.43 / 25.72 Hz, locked 2.08 / 15.2 Hz on the default rig'],
+          ['hub', 'free (it turns freely after the release) or locked by a brake for a tap; the model\'s frequencies differ: hub free 9.42 / 25.15 Hz, locked 2.08 / 15.21 Hz on the default rig (the continuum\'s exact values; `armlab modes` prints the model\'s beside them)'],
           ['loop', 'open: zero torque while the record is analysed'],
           ['channels', 'the strain gauges ε₁…ε₃ (θ̇ tells a free hub from a locked one)'],
           ['the server drives', 'PD controller, 0.5 s at rest, a step to θ, then the release: the PD gains set to zero '

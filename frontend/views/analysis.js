@@ -24,6 +24,7 @@ import { Playback } from '../components/playback.js';
 import { DAMPING_RELATION, explainText, term } from '../components/glossary.js';
 import { TimeLink } from '../components/plot.js';
 import { gapWindows, lossLine } from '../components/integrity.js';
+import { currentRole } from '../components/roles.js';
 
 export const title = 'Analysis';
 const POLL_MS = 500;
@@ -436,6 +437,12 @@ class AnalysisPage {
   // ------------------------------------------------------------------ the ghost in the 3D view
   scheduleGhost(effects) {
     clearTimeout(this._ghostTimer);
+    // the 3D view is one scene for everyone following the session: only the operator sets its ghost
+    if (currentRole() === 'viewer') {
+      if (this.view3d?.err) this.view3d.err.textContent = 'The 3D ghost is shared by everyone watching, so only the operator sets it; '
+        + 'the curves above show the model you chose.';
+      return;
+    }
     this._ghostTimer = setTimeout(async () => {
       try {
         this.ghost = await setGhost(this.api, this.sid, effects);

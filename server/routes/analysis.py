@@ -132,9 +132,14 @@ def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> 
     return json_response(simulate_choice(res, effects))
 
 
-@router.post("/api/sessions/{session_id}/ghost", responses=responses(400, 401, 404, 422, 503), summary="draw the model with these effects as the 3D view's ghost")
-def ghost(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> dict[str, Any]:
-    """While the session is replayed, the 3D view draws this model translucent beside the measured arm."""
+@router.post("/api/sessions/{session_id}/ghost", responses=responses(400, 401, 403, 404, 422, 503), summary="draw the model with these effects as the 3D view's ghost (operator)")
+def ghost(session_id: str, body: SimulateIn, request: Request, _: Operator) -> dict[str, Any]:
+    """While the session is replayed, the 3D view draws this model translucent beside the measured arm.
+
+    The 3D view is one scene that everyone following the session sees, so only
+    the operator sets its ghost; a viewer compares models on the curves
+    (``/simulate``), which change nothing for anyone else.
+    """
     from analysis.api import ghost_states
     from plant.effects import Effect, apply_effects
 

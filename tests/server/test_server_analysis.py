@@ -88,7 +88,7 @@ def test_analysis_job_on_a_recorded_session(app_client, friction_run):
     r = c.post(f"/api/sessions/{sid}/analysis", headers=OP)
     assert r.status_code == 202 and r.json()["state"] in ("queued", "running")
     job = _wait_job(c, r.json()["id"])
-    assert job["state"] == "done", job
+    assert job["state"] == "done", (job.get("error"), job.get("notes"))
     res = job["result"]
     assert res["verdict"][:1] == ["hub_coulomb_friction"]
     assert res["effects"][0]["params"]["torque"] == pytest.approx(0.08, rel=0.25)
@@ -103,8 +103,11 @@ def test_analysis_job_on_a_recorded_session(app_client, friction_run):
     assert on["fit_percent"] > off["fit_percent"] and on["cost"] < 0.5 * off["cost"]
     assert off["fit_percent"] == pytest.approx(on["baseline_fit_percent"])
     # the model as the 3D view's ghost while the session is replayed
-    g = c.post(f"/api/sessions/{sid}/ghost", headers=VI,
-               json={"effects": [{"effect": "hub_coulomb_friction", "params": {"torque": 0.08}}]})
+    ghost_body = {"effects": [{"effect": "hub_coulomb_friction", "params": {"torque": 0.08}}]}
+    # the 3D view is one scene for everyone following: a viewer cannot change what the others see
+    v = c.post(f"/api/sessions/{sid}/ghost", headers=VI, json=ghost_body)
+    assert v.status_code == 403, v.text
+    g = c.post(f"/api/sessions/{sid}/ghost", headers=OP, json=ghost_body)
     if g.status_code != 422 or "3D view is not running" not in g.text:
         assert g.status_code == 200, g.text
         assert g.json()["samples"] > 1000 and "hub_coulomb_friction" in g.json()["label"]

@@ -78,6 +78,12 @@ def test_bad_gains(client, eid):
     assert key in d["msg"]
 
 
+def test_a_rate_gain_past_the_sampling_bound_is_refused_in_words(client, eid):
+    """kd = 6 N m s/rad: stable on the 2-mode design model, unstable on the real beam (2·J_eff/h = 5.1)."""
+    d = detail(client.put(f"/api/experiments/{eid}/gains", json={"gains": {"kd": 6.0}}, headers=OP))
+    assert "gains" in d["loc"] and "2·J_eff/h" in d["msg"] and "force=true" in d["msg"], d
+
+
 def test_unknown_experiment_is_404(client):
     assert client.put("/api/experiments/nope/setpoint", json={"theta": 0.1}, headers=OP).status_code == 404
     assert client.get("/api/experiments/nope", headers=VI).status_code == 404
