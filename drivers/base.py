@@ -19,8 +19,10 @@ arrays updated in place (the hot path allocates nothing); copy to keep.
 A driver that has no new data for this cycle (a CAN node silent, a frame
 late) says so with ``fresh = False`` and keeps the last values; the loop's
 watchdog decides when that becomes a ``driver-timeout``. A device fault
-(amplifier in fault state) sets ``fault`` to a message: the loop stops with
-reason ``error``.
+(amplifier in fault state, an emergency message) sets ``fault`` to a message:
+the loop stops with reason ``error`` and asks :meth:`Driver.fault_report` for
+the details. Device events worth keeping with the session (a CANopen EMCY)
+go to the driver's ``events`` deque; the loop forwards them to the web process.
 
 Drivers are registered through the ``armlab.drivers`` entry-point group
 (:mod:`drivers.registry`); each has a typed options model with
@@ -30,6 +32,7 @@ Drivers are registered through the ``armlab.drivers`` entry-point group
 from __future__ import annotations
 
 import abc
+import collections
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -118,6 +121,9 @@ class Driver(abc.ABC):
         if not isinstance(self.options, self.Options):
             raise TypeError(f"{type(self).__name__} needs {self.Options.__name__}, got {type(self.options).__name__}")
         self._is_open = False
+        #: device events for the session (e.g. a CANopen EMCY): dicts with a ``kind`` and a ``payload``,
+        #: appended by the driver, taken by the loop between two cycles (off the hot path's budget)
+        self.events: collections.deque = collections.deque(maxlen=256)
 
     @classmethod
     def check(cls, rig: Rig, options: DriverOptions) -> None:
@@ -159,6 +165,12 @@ class Driver(abc.ABC):
 
     @abc.abstractmethod
     def health(self) -> Health: ...
+
+    def fault_report(self) -> str:
+        """After a stop with reason ``error``: what the devices say about their fault (e.g. a
+        CiA 402 drive's error code 0x603F, read by SDO), or "". May talk to the devices: the loop
+        calls it once, after its last cycle wrote zero, never inside a cycle's budget."""
+        return ""
 
     def __enter__(self) -> "Driver":
         return self.open()

@@ -21,7 +21,7 @@ Two ways to be fed:
   event loop or a slow viewer never delays it (the ring holds
   ``loop.ring_seconds`` of ticks for it). Its ``on_rows``, the final
   ``stopped`` event and ``on_end`` all come from that thread; other events
-  (setpoint, gains) come from the event loop, so its ``on_event`` must be
+  (setpoint, gains, a device's ``emcy``) come from the event loop, so its ``on_event`` must be
   thread-safe;
 * any other consumer (the WebSocket hub, whose queues belong to the event
   loop) is fed by a pump task on the event loop every ``stream.interval_ms``.
@@ -392,6 +392,15 @@ class ExperimentManager:
             for c in list(exp.consumers):
                 self._call(exp, c, "on_event", ev["t"], ev["kind"] if kind == "applied" else f"{ev['kind']}-refused",
                            ev["payload"] if kind == "applied" else {"error": ev["error"]})
+        elif kind == "device":   # a device's own report (a CANopen EMCY): kept, logged, shown
+            ev = {"kind": payload.get("kind"), "t": payload.get("t"), "cycle": payload.get("cycle"),
+                  "applied": None, "payload": payload.get("payload"), "error": None}
+            exp.events.append(ev)
+            del exp.events[:-200]
+            text = (ev["payload"] or {}).get("text") if isinstance(ev["payload"], dict) else None
+            log.warning("experiment %s: %s %s", exp.id, ev["kind"], text or ev["payload"])
+            for c in list(exp.consumers):
+                self._call(exp, c, "on_event", ev["t"], ev["kind"], ev["payload"])
         elif kind == "stopped":
             self._spawn(self._finish(exp, payload.get("reason", "stopped"), payload.get("detail", ""),
                                      t=payload.get("t")))

@@ -26,7 +26,10 @@ Interlocks, each ending the experiment with a reason (``STOP_REASONS``):
 (a measurement not fresh and not just one cycle old, ``Measurement.age``); ``limit`` when a joint leaves its soft limits by more than
 ``limit_margin``; ``error`` on a device fault, a non-finite measurement or
 command, or a controller exception. The stopping cycle writes zero to the
-driver and records that zero in its tick.
+driver and records that zero in its tick; after an ``error`` stop the
+driver's :meth:`~drivers.base.Driver.fault_report` (e.g. a drive's 0x603F,
+read by SDO) is added to the detail. Device events the driver queues (a
+CANopen EMCY) are forwarded as ``notify("device", …)`` between cycles.
 
 Tests drive :meth:`run_once` with :class:`FakeClock`; nothing sleeps.
 """
@@ -182,6 +185,7 @@ class LoopRunner:
         self._reference = None if setpoint is None else _Hold(setpoint)
         self._inbox: collections.deque = collections.deque()
         self._tell_age = hasattr(controller, "data_age")   # a controller with this attribute is told each cycle
+        self._dev_events = getattr(driver, "events", None)   # device events (EMCY …), forwarded between cycles
         self._stop: tuple[str, str] | None = None
         cols = telemetry.index(self.kind)
         self._row = np.full(len(cols), np.nan)
@@ -266,6 +270,8 @@ class LoopRunner:
 
         m = self.driver.read()
         y = m.y
+        if self._dev_events:
+            self._forward_events(t)
         age = 0 if m.fresh else (1 if m.age == 1 else max(2, m.age))   # a bare fresh = False is stale
         if self._tell_age:
             self.controller.data_age = age
@@ -326,10 +332,28 @@ class LoopRunner:
         if self._stop is not None:
             self.stopped = True
             self.stop_reason, self.stop_detail = self._stop
+            if self.stop_reason == "error":   # zero is written: now the devices may be asked what happened
+                self.stop_detail = self._with_fault_report(self.stop_detail)
+            if self._dev_events:
+                self._forward_events(t)
             self.notify("stopped", {"reason": self.stop_reason, "detail": self.stop_detail, "t": t,
                                     "cycle": self.cycles - 1})
             return False
         return True
+
+    def _forward_events(self, t: float) -> None:
+        ev = self._dev_events
+        while ev:
+            e = ev.popleft()
+            self.notify("device", {"kind": e.get("kind", "device"), "t": t, "cycle": self.cycles,
+                                   "payload": e.get("payload")})
+
+    def _with_fault_report(self, detail: str) -> str:
+        try:
+            report = self.driver.fault_report()
+        except Exception as exc:   # the report is a courtesy: the stop stands whatever it does
+            report = f"the fault report failed: {type(exc).__name__}: {exc}"
+        return f"{detail}; {report}" if report else detail
 
     def run(self) -> str:
         """Cycle until stopped; returns the stop reason."""
