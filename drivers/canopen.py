@@ -31,6 +31,7 @@ never runs on the loop process's GIL (docs/canopen.md says why).
 
 from __future__ import annotations
 
+import logging
 import struct
 import time
 from typing import Any
@@ -39,9 +40,12 @@ import numpy as np
 from pydantic import Field, field_validator
 
 from drivers import canopen_map as cm
+from drivers import emcy as em
 from drivers.base import Command, Driver, DriverError, DriverOptions, Health, Measurement, n_outputs
 from plant.errors import InputError
 from plant.rig import Rig
+
+log = logging.getLogger(__name__)
 
 
 class EmulatorOptions(DriverOptions):
@@ -55,6 +59,12 @@ class EmulatorOptions(DriverOptions):
                                                    "map_file); differs from the driver's to rehearse configure_pdos")
     reply_delay_ms: float = Field(0.0, ge=0, le=1000, description="fault injection: answer each SYNC this much later "
                                                                   "(a slow device), ms")
+    fault_after: int | None = Field(None, ge=0, description="fault injection: the first amplifier goes to the CiA "
+                                    "402 fault state after this many SYNCs (0: it boots in fault), sends an EMCY "
+                                    "with fault_code and holds it in 0x603F until a fault reset (controlword bit 7 "
+                                    "rising edge)")
+    fault_code: int = Field(0x2310, ge=0x1000, le=0xFFFF, description="the injected fault's error code "
+                            "(0x2310 continuous over-current, 0x3210 DC-link over-voltage, 0x4310 drive temperature …)")
     priority: int | None = Field(None, ge=0, le=99, description="SCHED_FIFO priority of the emulator process, best "
                                  "effort (0: SCHED_OTHER; None: one above the opening process's real-time priority, "
                                  "else 51, one above the loop's default: it stands in for hardware, which never "
@@ -136,11 +146,35 @@ class CanopenDriver(Driver):
 
     # ---- open / close
     def _open(self) -> None:
-        import can
         import canopen
 
+        self._open_bus()
+        m = self._map
+        net = canopen.Network(self._bus)
+        net.NOTIFIER_CYCLE = 0.02
+        try:
+            net.connect()
+            self._configure(net, m)
+        except Exception:
+            self._shutdown_bus(net)
+            raise
+        net.notifier.stop(1.0)     # from here on the loop owns the bus: raw frames only
+        self._build_cyclic(m)
+        while (msg := self._bus.recv(0.0)) is not None:
+            self._take(msg)        # an EMCY sent during the bring-up is still kept
+        try:
+            self._anchor()
+        except Exception:
+            self._shutdown_bus(None)
+            raise
+        self._state = "open"
+
+    def _open_bus(self) -> None:
+        """Load the mapping and open the bus (or start the emulator and take its end of the pair)."""
+        import can
+
         o = self.options
-        self._map = m = cm.load_map(o.map_file, self.rig.kind, self._n_gauges(self.rig))
+        self._map = cm.load_map(o.map_file, self.rig.kind, self._n_gauges(self.rig))
         cfg = _bus_config(o)
         if o.emulator is not None:
             e = o.emulator
@@ -148,7 +182,7 @@ class CanopenDriver(Driver):
 
             self._emu = EmulatorProcess(self.rig, map_file=e.map_file or o.map_file, effects=e.effects, seed=e.seed, noise=e.noise,
                                         silence_after=e.silence_after, reply_delay_ms=e.reply_delay_ms,
-                                        priority=e.priority,
+                                        fault_after=e.fault_after, fault_code=e.fault_code, priority=e.priority,
                                         start_timeout_s=e.start_timeout_s)
             try:
                 self._bus = self._emu.start()
@@ -160,24 +194,6 @@ class CanopenDriver(Driver):
                 self._bus = can.Bus(**cfg)
             except Exception as exc:
                 raise DriverError(f"canopen: cannot open python-can bus {cfg}: {exc}") from exc
-        net = canopen.Network(self._bus)
-        net.NOTIFIER_CYCLE = 0.02
-        try:
-            net.connect()
-            self._configure(net, m)
-        except Exception:
-            self._shutdown_bus(net)
-            raise
-        net.notifier.stop(1.0)     # from here on the loop owns the bus: raw frames only
-        self._build_cyclic(m)
-        while self._bus.recv(0.0) is not None:
-            pass
-        try:
-            self._anchor()
-        except Exception:
-            self._shutdown_bus(None)
-            raise
-        self._state = "open"
 
     def _anchor(self) -> None:
         """One SYNC, and every mapped TPDO must answer it within ``sdo_timeout_s``: a bring-up
@@ -242,6 +258,12 @@ class CanopenDriver(Driver):
         for nd in m.nodes:
             if nd.profile != "cia402":
                 continue
+            if cm.statusword_state(sdo_read(nd, 0x6041, 0, "u16")) in ("fault", "fault reaction active"):
+                code = sdo_read(nd, 0x603F, 0, "u16")
+                raise DriverError(f"canopen: amplifier {nd.name!r} (id {nd.node_id}) is in the CiA 402 fault state: "
+                                  f"error code 0x603F = 0x{code:04X} ({em.describe(code)}). Remove the cause, then "
+                                  f"reset the fault (POST /api/drivers/canopen/fault-reset, or the dashboard's "
+                                  f"'Fault reset' button) and start again")
             for cw, want in ((cm.CW_SHUTDOWN, "ready to switch on"), (cm.CW_SWITCH_ON, "switched on"),
                              (cm.CW_ENABLE_OPERATION, "operation enabled")):
                 sdo_write(nd, 0x6040, 0, "u16", cw)
@@ -289,6 +311,9 @@ class CanopenDriver(Driver):
         self._node_age = [0] * len(m.nodes)
         self._node_names = {ni: nd.name for ni, nd in enumerate(m.nodes)}
         self._length_fault: str | None = None
+        #: EMCY COB-ID → node index; per node, the last fault EMCY's text (cleared by an error-reset EMCY)
+        self._emcy_cob = {em.EMCY_BASE + nd.node_id: ni for ni, nd in enumerate(m.nodes)}
+        self._emcy_fault: dict[int, str] = {}
         self._sync_msg = can.Message(arbitration_id=m.sync_cob_id, data=b"", is_extended_id=False)
         self._rpdo = []             # (message, pdo, sources)
         u_index = {s: j for j, s in enumerate(inputs)}
@@ -380,6 +405,9 @@ class CanopenDriver(Driver):
         one answer is from then on counted one cycle old: wrong on the safe side."""
         hit = self._tpdo.get(msg.arbitration_id)
         if hit is None:
+            ni = self._emcy_cob.get(msg.arbitration_id)
+            if ni is not None:
+                self._on_emcy(ni, msg.data)
             return -1
         pdo, slots, k, ni = hit
         if len(msg.data) != pdo.size:
@@ -397,6 +425,21 @@ class CanopenDriver(Driver):
         self._seen[k] = True
         self._answers[k] = n
         return self._syncs - n
+
+    def _on_emcy(self, ni: int, data) -> None:
+        """An emergency frame of node ``ni``: queued as a session event; a fault one (any code but
+        0x0000) is held as the node's fault until the node sends an error reset."""
+        nd = self._map.nodes[ni]
+        e = em.decode(data)
+        who = f"{'amplifier' if nd.profile == 'cia402' else 'device'} {nd.name!r} (id {nd.node_id})"
+        text = f"{who}: {e.text()}"
+        if e.reset:
+            self._emcy_fault.pop(ni, None)
+        else:
+            self._emcy_fault[ni] = text
+        self.events.append({"kind": "emcy", "payload": {"node": nd.name, "node_id": nd.node_id, **e.as_dict(),
+                                                         "text": text}})
+        log.warning("canopen: %s", text)
 
     def read(self) -> Measurement:
         import can
@@ -464,6 +507,9 @@ class CanopenDriver(Driver):
                 m.fault = (f"amplifier {name!r} left operation enabled: it is {st!r} (statusword 0x{sw:04X}); "
                            "the command is stopped")
                 self._state = "fault"
+        if self._emcy_fault:
+            emcy = "; ".join(self._emcy_fault.values())
+            m.fault = emcy if m.fault is None else f"{m.fault}; {emcy}"
         if m.fault is not None and self._state != "fault":
             self._state = "fault"
         return m
@@ -477,6 +523,129 @@ class CanopenDriver(Driver):
             self._send_rpdos(command.u, cm.CW_ENABLE_OPERATION)
         except can.CanError as exc:
             self._state, self._detail = "bus-off", f"RPDO not sent: {exc}"
+
+    # ---- faults: outside the cycle
+    def fault_report(self) -> str:
+        """Each amplifier in the fault state (statusword) or that sent a fault EMCY: its error code
+        0x603F, read by SDO (expedited upload on the raw bus: the loop has stopped sending SYNCs)."""
+        if self._bus is None or not hasattr(self, "_status_slots"):
+            return ""
+        faulted = {ni for ni in self._emcy_fault}
+        for ni, nd in enumerate(self._map.nodes):
+            sl = self._aux.get(f"{nd.name}.statusword", -1)
+            if nd.profile == "cia402" and sl >= 0 and \
+                    cm.statusword_state(int(self._vals[sl])) in ("fault", "fault reaction active"):
+                faulted.add(ni)
+        out = []
+        for ni in sorted(faulted):
+            nd = self._map.nodes[ni]
+            if nd.profile != "cia402":
+                continue
+            try:
+                code = struct.unpack_from("<H", self._sdo_upload(nd.node_id, 0x603F, 0).ljust(2, b"\0"))[0]
+            except DriverError as exc:
+                out.append(f"amplifier {nd.name!r}: {exc}")
+                continue
+            out.append(f"amplifier {nd.name!r} (id {nd.node_id}) error code 0x603F = 0x{code:04X} "
+                       f"({em.describe(code)}); reset the fault before the next start")
+            self.events.append({"kind": "fault", "payload": {"node": nd.name, "node_id": nd.node_id, "code": code,
+                                                              "code_hex": f"0x{code:04X}", "words": em.describe(code),
+                                                              "text": out[-1]}})
+        return "; ".join(out)
+
+    def reset_faults(self, node: str | None = None, timeout_s: float = 2.0) -> list[dict[str, Any]]:
+        """Fault reset (CiA 402 §6.3: a rising edge of controlword bit 7) of every amplifier, or of
+        ``node``, with the driver closed: opens the bus, and per amplifier reads the statusword;
+        one in fault has its error code 0x603F read, gets controlword 0x00 → 0x80 → 0x00 by SDO
+        and must leave the fault state within ``timeout_s``. Nothing else is sent (no NMT, no
+        enable): the drive stays disabled until the next start.
+
+        Returns per amplifier ``{"node", "node_id", "was", "fault_code", "fault_hex", "fault",
+        "now", "cleared", "emcy": [...]}``. Raises :class:`plant.errors.InputError` for an unknown
+        ``node``, DriverError when a device does not answer."""
+        import canopen
+
+        if self.is_open:
+            raise DriverError("canopen: reset_faults() needs the driver closed (the loop owns an open one)")
+        m = cm.load_map(self.options.map_file, self.rig.kind, self._n_gauges(self.rig))
+        amps = [nd for nd in m.nodes if nd.profile == "cia402"]
+        if node is not None:
+            amps = [nd for nd in amps if nd.name == node]
+            if not amps:
+                raise InputError(f"node = {node!r}: not an amplifier of the {self.rig.kind} mapping; amplifiers: "
+                                 f"{', '.join(nd.name for nd in m.nodes if nd.profile == 'cia402')}")
+        self._open_bus()
+        net = canopen.Network(self._bus)
+        net.NOTIFIER_CYCLE = 0.02
+        seen: dict[int, list[dict[str, Any]]] = {nd.node_id: [] for nd in amps}
+        out = []
+        try:
+            net.connect()
+            for nd in amps:
+                net.subscribe(em.EMCY_BASE + nd.node_id,
+                              lambda cob, data, ts: seen[cob - em.EMCY_BASE].append(em.decode(data).as_dict()))
+            for nd in amps:
+                rn = canopen.RemoteNode(nd.node_id, canopen.ObjectDictionary())
+                net.add_node(rn)
+                rn.sdo.RESPONSE_TIMEOUT = self.options.sdo_timeout_s
+
+                def sdo(op: str, index: int, value: int | None = None) -> int:
+                    try:
+                        if op == "w":
+                            rn.sdo.download(index, 0, struct.pack("<H", value))
+                            return value
+                        return struct.unpack_from("<H", rn.sdo.upload(index, 0).ljust(2, b"\0"))[0]
+                    except Exception as exc:
+                        raise DriverError(f"canopen: amplifier {nd.name!r} (id {nd.node_id}): SDO "
+                                          f"{'write' if op == 'w' else 'read'} 0x{index:04X} failed ({exc}); "
+                                          "check wiring, bitrate and node id") from exc
+
+                was = cm.statusword_state(sdo("r", 0x6041))
+                code = sdo("r", 0x603F)
+                now = was
+                if was in ("fault", "fault reaction active"):
+                    for cw in (0x00, cm.CW_FAULT_RESET, 0x00):   # bit 7 low, rising edge, low again
+                        sdo("w", 0x6040, cw)
+                    deadline = time.monotonic() + timeout_s
+                    while (now := cm.statusword_state(sdo("r", 0x6041))) in ("fault", "fault reaction active"):
+                        if time.monotonic() > deadline:
+                            break
+                        time.sleep(0.005)
+                out.append({"node": nd.name, "node_id": nd.node_id, "was": was, "fault_code": code,
+                            "fault_hex": f"0x{code:04X}", "fault": em.describe(code), "now": now,
+                            "cleared": now not in ("fault", "fault reaction active")})
+            time.sleep(0.02)   # let an error-reset EMCY sent with the state change arrive
+            for r in out:
+                r["emcy"] = seen[r["node_id"]]
+        finally:
+            self._shutdown_bus(net)
+        return out
+
+    def _sdo_upload(self, node_id: int, index: int, sub: int) -> bytes:
+        """Expedited SDO upload (CiA 301 §7.2.4.3.3) on the raw bus; frames of other kinds that
+        arrive meanwhile are taken as in a cycle (an EMCY is kept). Raises DriverError."""
+        import can
+
+        bus = self._bus
+        bus.send(can.Message(arbitration_id=0x600 + node_id, is_extended_id=False,
+                             data=bytes((0x40, index & 0xFF, index >> 8, sub, 0, 0, 0, 0))))
+        deadline = time.monotonic() + self.options.sdo_timeout_s
+        while (left := deadline - time.monotonic()) > 0:
+            msg = bus.recv(left)
+            if msg is None:
+                break
+            d = msg.data
+            if msg.arbitration_id != 0x580 + node_id or len(d) < 8 or (d[1] | d[2] << 8, d[3]) != (index, sub):
+                self._take(msg)
+                continue
+            where = f"node {node_id}: SDO read 0x{index:04X}:{sub:02X}"
+            if d[0] == 0x80:
+                raise DriverError(f"{where} aborted (code 0x{struct.unpack_from('<I', d, 4)[0]:08X})")
+            if d[0] & 0xE0 != 0x40 or not d[0] & 0x02:
+                raise DriverError(f"{where}: not an expedited answer (command 0x{d[0]:02X})")
+            return bytes(d[4:8 - ((d[0] >> 2) & 3 if d[0] & 1 else 0)])
+        raise DriverError(f"node {node_id}: no answer to SDO read 0x{index:04X}:{sub:02X} within "
+                          f"{self.options.sdo_timeout_s:g} s")
 
     def health(self) -> Health:
         if self._bus is None:

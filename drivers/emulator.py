@@ -18,7 +18,9 @@ sensors (the spec's noise models) and sends every TPDO. That is exactly the
 
 Fault injection for rehearsals and tests: :meth:`CanEmulator.silence` (the
 devices stop answering, e.g. a cable pulled) and :meth:`CanEmulator.inject_fault`
-(an amplifier goes to the CiA 402 *fault* state).
+(an amplifier goes to the CiA 402 *fault* state with an error code in 0x603F
+and sends its EMCY; a rising edge of controlword bit 7 clears it and sends
+the error-reset EMCY), also by option (``fault_after``, ``fault_code``).
 
 Where it runs. :class:`EmulatorProcess` (what the ``canopen`` driver's
 ``emulator`` option starts) runs the devices in a child process of their own,
@@ -53,6 +55,7 @@ from typing import Any
 import numpy as np
 
 from drivers import canopen_map as cm
+from drivers import emcy as em
 from drivers.sim import warm_stepper
 from plant.rig import Rig
 
@@ -91,8 +94,10 @@ def _od(node: cm.NodeMap):
 
     add_var(0x1000, "u32", _DEVICE_TYPE[node.profile], "device type")
     add_var(0x1017, "u16", 0, "producer heartbeat time")
+    add_var(0x1001, "u8", 0, "error register")
     if node.profile == "cia402":
-        for index, typ, default in ((0x6040, "u16", 0), (0x6041, "u16", cm.STATUSWORD["switch on disabled"]),
+        for index, typ, default in ((0x603F, "u16", 0), (0x6040, "u16", 0),
+                                    (0x6041, "u16", cm.STATUSWORD["switch on disabled"]),
                                     (0x6060, "i8", 0), (0x6061, "i8", 0), (0x6064, "i32", 0), (0x606C, "i32", 0),
                                     (0x6071, "i16", 0), (0x6076, "u32", 1000), (0x6077, "i16", 0)):
             add_var(index, typ, default)
@@ -130,6 +135,8 @@ class _Device:
         self.state = "switch on disabled" if node.profile == "cia402" else "n/a"
         self.operational = False
         self.fault = False
+        self.error_code = 0          # 0x603F while in fault
+        self._cw = 0                 # the last controlword (a fault reset is bit 7's rising edge)
         # object (index, sub) → entry of the mapping file: the device's wiring and units
         self.objects = {(e.index, e.subindex): e for p in node.rpdos + node.tpdos for e in p.entries}
         self.rpdos: dict[int, tuple[cm.Pdo, list[str]]] = {}
@@ -147,10 +154,14 @@ class _Device:
     # ---- CiA 402 state machine (controlword → state), §6.3
     def controlword(self, cw: int) -> None:
         s = self.state
+        edge = cw & cm.CW_FAULT_RESET and not self._cw & cm.CW_FAULT_RESET
+        self._cw = cw
         if self.fault:
-            if cw & cm.CW_FAULT_RESET:
+            if edge:
                 self.fault = False
+                self.error_code = 0
                 self.state = "switch on disabled"
+                self.emcy(0)    # error reset / no error
             return
         if cw & 0x02 == 0:                       # disable voltage
             self.state = "switch on disabled"
@@ -164,6 +175,16 @@ class _Device:
         elif cw & 0x0F == cm.CW_ENABLE_OPERATION:
             if s in ("switched on", "quick stop active", "ready to switch on"):
                 self.state = "operation enabled" if s != "ready to switch on" else "switched on"
+
+    def go_fault(self, code: int) -> None:
+        """The CiA 402 fault state with ``code`` in 0x603F, announced by an EMCY."""
+        self.fault, self.error_code = True, code
+        self.emcy(code)
+
+    def emcy(self, code: int) -> None:
+        net = self.emu._network
+        if net is not None:
+            net.send_message(em.EMCY_BASE + self.map.node_id, em.encode(code))
 
     @property
     def statusword(self) -> int:
@@ -184,6 +205,10 @@ class _Device:
             return self.statusword
         if index == 0x6061:
             return self.raw(0x6060)
+        if index == 0x603F:
+            return self.error_code
+        if index == 0x1001:
+            return em.register_for(self.error_code)
         return None
 
     # ---- PDO layouts from the device's own mapping parameters
@@ -222,11 +247,14 @@ class CanEmulator:
     map_file : mapping file (None: the built-in ``drivers/canopen_map.toml``)
     effects, seed, noise : as the ``sim`` driver's options
     silence_after : stop answering after this many SYNCs (fault injection), or None
+    fault_after, fault_code : the first amplifier goes to the fault state with ``fault_code`` (and
+        its EMCY) after this many SYNCs (0: at boot), or None
     """
 
     def __init__(self, rig: Rig, bus_config: dict[str, Any], *, map_file: str | None = None,
                  effects: list[str] | tuple[str, ...] = (), seed: int | None = None, noise: bool = True,
-                 silence_after: int | None = None, reply_delay_ms: float = 0.0):
+                 silence_after: int | None = None, reply_delay_ms: float = 0.0, fault_after: int | None = None,
+                 fault_code: int = 0x2310):
         from plant.simulate import Stepper
 
         self.rig, self.bus_config = rig, dict(bus_config)
@@ -241,6 +269,7 @@ class CanEmulator:
         self.sync_times = array.array("d")
         self.frames_sent = 0
         self.silence_after = silence_after
+        self.fault_after, self.fault_code = fault_after, fault_code
         #: answer each SYNC this much later (a slow device; served by :meth:`serve` only)
         self.reply_delay = reply_delay_ms / 1000.0
         self._due: collections.deque = collections.deque()   # (time.monotonic() due, COB-ID, data)
@@ -307,7 +336,7 @@ class CanEmulator:
                 self.silence(bool(req.get("on", True)))
                 return {}
             if op == "fault":
-                self.inject_fault(req["node"])
+                self.inject_fault(req["node"], int(req.get("code", 0x2310)))
                 return {}
             if op == "set_state":
                 self.set_state(req["node"], req["state"])
@@ -354,6 +383,11 @@ class CanEmulator:
         for dev in self._devices:   # boot-up: INITIALISING → PRE-OPERATIONAL
             dev.local.nmt.state = "PRE-OPERATIONAL"
             self._network.send_message(0x700 + dev.map.node_id, [0])
+        if self.fault_after == 0:
+            self._first_amplifier().go_fault(self.fault_code)
+
+    def _first_amplifier(self) -> "_Device":
+        return next(d for d in self._devices if d.map.profile == "cia402")
 
     def stop(self) -> None:
         net, self._network = self._network, None
@@ -382,9 +416,11 @@ class CanEmulator:
     def _device(self, node: str) -> "_Device":
         return next(d for d in self._devices if d.map.name == node)
 
-    def inject_fault(self, node: str) -> None:
-        """Put an amplifier into the CiA 402 fault state (cleared by a fault-reset controlword)."""
-        self._device(node).fault = True
+    def inject_fault(self, node: str, code: int = 0x2310) -> None:
+        """Put an amplifier into the CiA 402 fault state with error code ``code`` (0x603F), and send
+        its EMCY; cleared by a fault reset (a rising edge of controlword bit 7), which sends the
+        error-reset EMCY (code 0x0000)."""
+        self._device(node).go_fault(code)
 
     def set_state(self, node: str, state: str) -> None:
         """Move an amplifier to a CiA 402 state by itself (``"switch on disabled"``: the STO input
@@ -438,6 +474,8 @@ class CanEmulator:
                 self.u[j] = self._latched[sig] if dev is not None and dev.enabled else 0.0
             st.apply(float(self.u[0]) if self.rig.kind == "flexible_arm" else self.u)
         self.syncs += 1
+        if self.fault_after and self.syncs == self.fault_after:
+            self._first_amplifier().go_fault(self.fault_code)
         if self.silence_after is not None and self.syncs > self.silence_after:
             self.silent = True
         y = st.measure()
@@ -571,13 +609,14 @@ class EmulatorProcess:
 
     def __init__(self, rig: Rig, *, map_file: str | None = None, effects: list[str] | tuple[str, ...] = (),
                  seed: int | None = None, noise: bool = True, silence_after: int | None = None,
-                 reply_delay_ms: float = 0.0, priority: int | None = None, start_timeout_s: float = 20.0):
+                 reply_delay_ms: float = 0.0, fault_after: int | None = None, fault_code: int = 0x2310,
+                 priority: int | None = None, start_timeout_s: float = 20.0):
         from plant.rig import dumps_rig
 
         self.rig = rig
         self._cfg = {"rig_toml": dumps_rig(rig), "map_file": map_file, "effects": list(effects), "seed": seed,
                      "noise": noise, "silence_after": silence_after, "reply_delay_ms": reply_delay_ms,
-                     "priority": priority}
+                     "fault_after": fault_after, "fault_code": fault_code, "priority": priority}
         self.start_timeout_s = start_timeout_s
         self.pid: int | None = None
         self.returncode: int | None = None
@@ -660,8 +699,8 @@ class EmulatorProcess:
     def silence(self, on: bool = True) -> None:
         self._call("silence", on=on)
 
-    def inject_fault(self, node: str) -> None:
-        self._call("fault", node=node)
+    def inject_fault(self, node: str, code: int = 0x2310) -> None:
+        self._call("fault", node=node, code=code)
 
     def device_state(self, node: str) -> str:
         return self._call("state", node=node)
