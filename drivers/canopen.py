@@ -323,6 +323,7 @@ class CanopenDriver(Driver):
                 src = [(-1, e) if e.signal == "controlword" else (u_index.get(e.signal, -2), e) for e in p.entries]
                 self._rpdo.append((msg, p, src))
         self._raws = [[0] * len(p.entries) for _, p, _ in self._rpdo]
+        self._zero_u = np.zeros(len(inputs))
         period = self.rig.sampling.period
         to = self.options.response_timeout_ms
         self._timeout = to / 1000.0 if to is not None else 0.7 * period
@@ -519,8 +520,8 @@ class CanopenDriver(Driver):
 
         if self._bus is None:
             raise DriverError("canopen driver: write() before open()")
-        try:
-            self._send_rpdos(command.u, cm.CW_ENABLE_OPERATION)
+        try:   # a drive reporting anything but operation enabled is never sent a non-zero torque
+            self._send_rpdos(command.u if self._state != "fault" else self._zero_u, cm.CW_ENABLE_OPERATION)
         except can.CanError as exc:
             self._state, self._detail = "bus-off", f"RPDO not sent: {exc}"
 
