@@ -218,6 +218,7 @@ class ExperimentManager:
         self._closing = False
         self._tasks: set[asyncio.Task] = set()   # keep references: the loop holds tasks only weakly
         self._estop_requested = False   # set by estop_now (any thread), cleared by reset_estop
+        self.resetting: set[str] = set()   # rigs whose drives a fault reset has open (routes/drivers.py)
         self.estop_requests = 0
 
     def _spawn(self, coro) -> None:
@@ -279,6 +280,8 @@ class ExperimentManager:
                            f"{self.settings.loop.max_experiments}); stop one first")
         if any(e.rig_name == body["rig"] for e in running):
             raise Conflict(f"rig {body['rig']!r} is already running an experiment")
+        if body["rig"] in self.resetting:
+            raise Conflict(f"rig {body['rig']!r}: a fault reset is under way; start again when it has answered")
 
         if self.estop["latched"] or self._estop_requested:   # an E-stop came in while the request was checked
             raise Conflict("the E-stop is latched: reset it (POST /api/estop/reset) before starting")
