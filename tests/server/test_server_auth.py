@@ -24,7 +24,8 @@ def commands(eid):
             ("PUT", f"/api/experiments/{eid}/gains", {"gains": {}}),
             ("POST", "/api/estop", None),
             ("POST", "/api/estop/reset", None),
-            ("POST", "/api/programmes", {"rig": "flexarm-default", "effect": "hub_coulomb_friction"})]
+            ("POST", "/api/programmes", {"rig": "flexarm-default", "effect": "hub_coulomb_friction"}),
+            ("POST", "/api/drivers/canopen/fault-reset", {"rig": "chula2-default", "driver_options": {"emulator": {}}})]
 
 
 # Mutating routes that command no rig (they compute, or change what new runs will use), and the
@@ -41,7 +42,8 @@ NOT_COMMANDS = {
 def test_the_command_list_covers_every_mutating_route(client, eid):
     paths = client.get("/openapi.json").json()["paths"]
     routes = {(m.upper(), p) for p, ops in paths.items() for m in ops if m in ("post", "put", "delete", "patch")}
-    listed = {(m, p.replace(eid, "{experiment_id}")) for m, p, _ in commands(eid)}
+    listed = {(m, p.replace(eid, "{experiment_id}").replace("/drivers/canopen/", "/drivers/{name}/"))
+              for m, p, _ in commands(eid)}
     mine = {x for x in routes if not x[1].startswith("/api/sessions")}
     assert listed <= mine
     assert mine - listed <= set(NOT_COMMANDS), f"mutating routes neither commands nor listed: {mine - listed - set(NOT_COMMANDS)}"
@@ -52,7 +54,7 @@ def test_rig_version_acceptance_needs_the_operator(client):
     assert r.status_code == 403
 
 
-@pytest.mark.parametrize("i", range(7))
+@pytest.mark.parametrize("i", range(8))
 def test_command_refuses_missing_and_viewer_token(client, eid, i):
     method, path, body = commands(eid)[i]
     r = client.request(method, path, json=body)
