@@ -1,5 +1,6 @@
 // Live page: choose rig, driver and controller; start/stop; setpoint with its limits;
-// gains; loop health; the 3D view and four live plots.
+// gains; loop health; the devices' own reports (CANopen EMCY, a drive's fault code) with
+// the operator's fault reset; the 3D view and four live plots.
 
 import { h, showError, clearError } from '../components/feedback.js';
 import { TelemetryCharts, plotChannels } from '../components/charts.js';
@@ -46,6 +47,14 @@ class LivePage {
     this.stopBtn = h('button', { type: 'button', id: 'stop', 'data-operator': true }, 'Stop');
     this.state = h('p', { id: 'exp-state', class: 'state', role: 'status', 'aria-live': 'polite' }, 'No experiment running.');
     this.expErr = h('p', { id: 'exp-error', class: 'error-text', role: 'alert' });
+    // device events (EMCY, the fault code read after a stop), newest last, and the fault reset beside them
+    this.deviceLog = h('ul', { id: 'device-events', class: 'device-events', 'aria-live': 'polite', 'aria-label': 'device events' });
+    this.deviceSeen = new Set();
+    this.faultBtn = h('button', { type: 'button', id: 'fault-reset', 'data-operator': true, hidden: true,
+      title: 'Clear the drive fault (CiA 402 controlword bit 7) with no experiment running; the drive stays disabled until the next start' }, 'Fault reset');
+    this.faultInfo = h('p', { id: 'fault-info', class: 'muted', role: 'status' });
+    this.deviceBox = h('div', { class: 'device-box', hidden: true },
+      h('h3', {}, 'Device events'), this.deviceLog, h('div', { class: 'row' }, this.faultBtn), this.faultInfo);
     this.simOpts = h('fieldset', { class: 'sim-opts' }, h('legend', {}, 'Simulator'),
       h('div', { class: 'row' }, h('label', { for: 'seed' }, 'Seed'), this.seed,
         this.noise, h('label', { for: 'noise' }, 'sensor noise')),
@@ -58,7 +67,7 @@ class LivePage {
         h('label', { for: 'controller' }, 'Controller'), this.ctlSel),
       this.simOpts,
       h('div', { class: 'row' }, this.startBtn, this.stopBtn),
-      this.state, this.expErr);
+      this.state, this.expErr, this.deviceBox);
 
     this.spFields = h('div', { class: 'sp-fields' });
     this.spModeBox = h('div', { class: 'row sp-mode', role: 'radiogroup', 'aria-label': 'setpoint in' });
@@ -98,6 +107,7 @@ class LivePage {
     this.rigSel.addEventListener('change', () => this.rigChanged());
     this.driverSel.addEventListener('change', () => { this.simOpts.hidden = this.driverSel.value !== 'sim'; });
     this.expForm.addEventListener('submit', (e) => { e.preventDefault(); this.start(); });
+    this.faultBtn.addEventListener('click', () => this.faultReset());
     this.stopBtn.addEventListener('click', () => this.stop());
     this.spForm.addEventListener('submit', (e) => { e.preventDefault(); this.setpoint(); });
     this._onEstop = () => this.refreshExperiment();
@@ -245,6 +255,52 @@ class LivePage {
       showError(this.expErr, e, this.expForm);
       this.state.textContent = 'Not started.';
       this.startBtn.disabled = false;
+      if (/fault-reset/.test(e.message ?? '')) this.offerFaultReset({ rig: body.rig, driver: body.driver, driver_options: body.driver_options ?? {} });
+    }
+  }
+
+  /** One device event (from the stream or the experiment's events), shown once. */
+  addDeviceEvent(ev) {
+    if (ev.kind !== 'emcy' && ev.kind !== 'fault') return;
+    const p = ev.payload ?? {};
+    const key = `${ev.kind}|${ev.t}|${p.node}|${p.code}`;
+    if (this.deviceSeen.has(key)) return;
+    this.deviceSeen.add(key);
+    const at = ev.t == null ? '' : `t = ${Number(ev.t).toFixed(3)} s: `;
+    const text = p.text ?? `${p.node}: ${p.code_hex} ${p.words}`;
+    this.deviceLog.append(h('li', { class: p.reset ? 'muted' : 'error-text', 'data-kind': ev.kind, 'data-code': p.code_hex ?? '' }, at + text));
+    this.deviceBox.hidden = false;
+    if (!p.reset) this.offerFaultReset(this.exp);
+  }
+
+  /** Show the fault reset for the rig and driver options of `target` (an experiment or a refused start). */
+  offerFaultReset(target) {
+    if (!target || target.driver !== 'canopen') return;
+    this.faultTarget = { rig: target.rig, driver_options: target.driver_options ?? {} };
+    this.deviceBox.hidden = false;
+    this.faultBtn.hidden = false;
+  }
+
+  async faultReset() {
+    if (!this.faultTarget) return;
+    if (this.exp && (this.exp.state === 'running' || this.exp.state === 'starting')) {
+      this.faultInfo.textContent = 'Stop the experiment first: a fault reset needs the bus to itself.';
+      return;
+    }
+    this.faultBtn.disabled = true;
+    this.faultInfo.textContent = 'Resetting the drive fault …';
+    try {
+      const r = await this.api.post('/api/drivers/canopen/fault-reset', this.faultTarget);
+      this.faultInfo.textContent = r.amplifiers.map((a) => (a.was === a.now
+        ? `${a.node}: ${a.now} (no fault)`
+        : `${a.node}: was ${a.was} (${a.fault_hex} ${a.fault}), now ${a.now}`)).join('; ') + '. Start again when ready.';
+      this.faultBtn.hidden = true;
+      clearError(this.expErr);
+    } catch (e) {
+      this.faultInfo.textContent = '';
+      showError(this.expErr, e);
+    } finally {
+      this.faultBtn.disabled = false;
     }
   }
 
@@ -263,6 +319,11 @@ class LivePage {
     if (this.exp?.id === exp.id && this.stream && !this.stream.closed) { this.showExperiment(exp); return; }
     this.detach();
     this.exp = exp;
+    this.deviceLog.replaceChildren();
+    this.deviceSeen.clear();
+    this.deviceBox.hidden = true;
+    this.faultBtn.hidden = true;
+    this.faultInfo.textContent = '';
     const rig = this.rigs.find((r) => r.name === exp.rig);
     if (this.rigSel.value !== exp.rig) { this.rigSel.value = exp.rig; this.renderSetpointFields(); }
     this.makeCharts(exp.kind, rig);
@@ -280,7 +341,10 @@ class LivePage {
           if (first || now - (this._toolShown ?? 0) > 250) { this._toolShown = now; this.showTool(first); }
         }
       },
-      event: (m) => { if (m.kind === 'setpoint') this.spInfo.textContent = `setpoint in force: ${describeSetpoint(m.payload)}`; },
+      event: (m) => {
+        if (m.kind === 'setpoint') this.spInfo.textContent = `setpoint in force: ${describeSetpoint(m.payload)}`;
+        this.addDeviceEvent(m);
+      },
       end: (m) => { this.exp = { ...this.exp, state: 'stopped', end_reason: m.reason, end_detail: m.detail }; this.showExperiment(this.exp); this.refreshExperiment(); },
       error: (d) => showError(this.expErr, new Error(d)),
     });
@@ -345,6 +409,8 @@ class LivePage {
       ? `Running: ${e.controller} on ${e.rig} (${e.driver}), experiment ${e.id}${e.session_id ? `, recorded as session ${e.session_id.slice(0, 8)}` : ''}.`
       : `Stopped (${e.end_reason ?? e.state})${e.end_detail ? `: ${e.end_detail}` : ''}. Experiment ${e.id}${e.session_id ? `, session ${e.session_id.slice(0, 8)}` : ''}.`;
     if (e.setpoint) this.spInfo.textContent = `setpoint in force: ${describeSetpoint(e.setpoint)}`;
+    (e.events ?? []).forEach((ev) => this.addDeviceEvent(ev));
+    if (!running && /0x603F/.test(e.end_detail ?? '')) this.offerFaultReset(this.exp);
   }
 
   showHealth(loop) {
