@@ -3,6 +3,8 @@ events; a start on a faulted drive says what the fault is; the operator's fault 
 
 from __future__ import annotations
 
+import time
+
 import pytest
 
 from srvhelp import OP, VI, VIEWER, start, stop_all, telemetry_until
@@ -35,6 +37,13 @@ def test_fault_emcy_ends_the_experiment_and_is_kept_as_an_event(client, channel)
     assert exp["end_reason"] == "error" and "0x603F = 0x4310" in exp["end_detail"]
     kinds = [e["kind"] for e in exp["events"]]
     assert "emcy" in kinds and "fault" in kinds
+    # and the session keeps them, in order, before the stop
+    deadline = time.monotonic() + 20
+    while (info := client.get(f"/api/sessions/{exp['session_id']}", headers=VI).json())["end_reason"] is None:
+        assert time.monotonic() < deadline, "the session was not closed"
+        time.sleep(0.05)
+    stored = [(e["kind"], (e["payload"] or {}).get("code")) for e in info["events"]]
+    assert stored[:2] == [("emcy", 0x4310), ("fault", 0x4310)] and stored[-1][0] == "stopped", stored
 
 
 def test_fault_reset_needs_the_operator(client):
