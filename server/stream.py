@@ -17,9 +17,11 @@ and channel set) without gaps: a gap means this client lost messages because
 it did not keep up (its queue of ``stream.queue_messages`` was full and the
 oldest were dropped). ``dropped_samples`` counts ticks the server lost before
 they were streamed (ring overrun). Non-finite values (no estimate) are null.
-Setpoint/gains changes and the end arrive as::
+Setpoint/gains changes, device events (a CANopen EMCY, a drive's fault code)
+and the end arrive as::
 
     {"type": "event", "experiment": ID, "kind": "setpoint", "t": 3.2, "payload": {…}}
+    {"type": "event", "experiment": ID, "kind": "emcy", "t": 4.1, "payload": {"code": 8976, "words": …}}
     {"type": "end", "experiment": ID, "reason": "stopped", "detail": ""}
 
 after which the server closes the socket (code 1000). Each message is
