@@ -200,6 +200,7 @@ class CanMap:
     sync_cob_id: int
     configure_pdos: bool        # write the PDO parameters to the devices at start-up
     nodes: tuple[NodeMap, ...]  # for one rig kind
+    sync_counter: int = 0       # SYNC counter overflow value 0x1019 (0: SYNC without a counter; 2..240)
 
     def node(self, name: str) -> NodeMap:
         return next(n for n in self.nodes if n.name == name)
@@ -212,8 +213,9 @@ def required_signals(kind: str, n_gauges: int = 3) -> tuple[tuple[str, ...], tup
     return ("tau1", "tau2", "f3"), ("theta1", "theta2", "d3", "theta1_dot", "theta2_dot", "d3_dot")
 
 
-#: Per-node signals the driver handles itself (not rig channels).
-NODE_SIGNALS = ("controlword", "statusword")
+#: Per-node signals the driver handles itself (not rig channels). ``sync_counter``: an object the
+#: device fills with the counter of the SYNC a TPDO answers (needs ``[sync] counter``; docs/canopen.md).
+NODE_SIGNALS = ("controlword", "statusword", "sync_counter")
 
 
 def _fail(key: str, value: Any, rule: str, source: str | None) -> InputError:
@@ -283,6 +285,10 @@ def parse_map(doc: Mapping[str, Any], kind: str, n_gauges: int = 3, source: str 
     sync = doc.get("sync", {})
     sync_id = _int(sync, "cob_id", "sync", 0x001, 0x7FF, source, 0x080)
     configure = sync.get("configure_pdos", True)
+    counter = sync.get("counter", 0)
+    if isinstance(counter, bool) or not isinstance(counter, int) or not (counter == 0 or 2 <= counter <= 240):
+        raise _fail("sync.counter", counter, "must be 0 (SYNC without a counter) or an integer in [2, 240] "
+                    "(CiA 301 0x1019, the SYNC counter overflow value)", source)
     sect = doc.get(kind)
     if not isinstance(sect, Mapping) or not isinstance(sect.get("nodes"), Mapping) or not sect["nodes"]:
         raise _fail(f"{kind}.nodes", None if not isinstance(sect, Mapping) else sect.get("nodes"),
@@ -320,7 +326,12 @@ def parse_map(doc: Mapping[str, Any], kind: str, n_gauges: int = 3, source: str 
         if seen.count(sig) != 1:
             raise _fail(f"{kind}.nodes", sig, f"signal must be mapped exactly once in {where} "
                         f"(found {seen.count(sig)} times)", source)
-    return CanMap(sync_id, bool(configure), tuple(nodes))
+    echo = [f"{n.name} TPDO 0x{p.cob_id:03X}" for n in nodes for p in n.tpdos
+            if any(e.signal == "sync_counter" for e in p.entries)]
+    if echo and not counter:
+        raise _fail("sync.counter", counter, f"sync_counter is mapped ({', '.join(echo)}) but the SYNC carries no "
+                    "counter: set [sync] counter (2..240)", source)
+    return CanMap(sync_id, bool(configure), tuple(nodes), counter)
 
 
 def default_map_path() -> Path:
@@ -352,8 +363,8 @@ def frame_bits(n_bytes: int, extended: bool = False) -> int:
 
 def cycle_bits(m: CanMap) -> tuple[int, int]:
     """(frames, worst-case bits) the cyclic traffic of one period puts on the bus:
-    the SYNC, every RPDO and every TPDO."""
-    sizes = [0] + [p.size for n in m.nodes for p in n.rpdos + n.tpdos]
+    the SYNC (1 byte with a counter), every RPDO and every TPDO."""
+    sizes = [1 if m.sync_counter else 0] + [p.size for n in m.nodes for p in n.rpdos + n.tpdos]
     return len(sizes), sum(frame_bits(b) for b in sizes)
 
 
