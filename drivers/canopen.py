@@ -241,6 +241,8 @@ class CanopenDriver(Driver):
             return struct.unpack_from("<" + cm.TYPES[typ][0], data)[0]
 
         for nd in m.nodes:
+            if m.sync_counter:   # CiA 301 0x1019: every consumer expects SYNCs of 1 byte, counting 1..N
+                sdo_write(nd, 0x1019, 0, "u8", m.sync_counter)
             for w in nd.sdo:
                 sdo_write(nd, w.index, w.subindex, w.type, w.value)
             if m.configure_pdos:       # CiA 301 §7.4.8: disable, clear, map, count, enable
@@ -314,7 +316,14 @@ class CanopenDriver(Driver):
         #: EMCY COB-ID → node index; per node, the last fault EMCY's text (cleared by an error-reset EMCY)
         self._emcy_cob = {em.EMCY_BASE + nd.node_id: ni for ni, nd in enumerate(m.nodes)}
         self._emcy_fault: dict[int, str] = {}
-        self._sync_msg = can.Message(arbitration_id=m.sync_cob_id, data=b"", is_extended_id=False)
+        #: the SYNC; with a counter (0x1019 = N) its one data byte counts 1, 2 … N, 1 … (CiA 301 §7.2.5)
+        self._ctr_n = m.sync_counter
+        self._ctr = 0                # the last SYNC's counter (kept across the anchor's reset of _syncs)
+        self._sync_msg = can.Message(arbitration_id=m.sync_cob_id, data=bytearray(1 if m.sync_counter else 0),
+                                     is_extended_id=False)
+        #: per TPDO, the slot of its sync_counter entry (the counter of the SYNC it answers), or −1
+        self._cslot = [next((sl for e, sl in zip(p.entries, slots) if e.signal == "sync_counter"), -1)
+                       for (p, slots, _, _) in sorted(self._tpdo.values(), key=lambda h: h[2])]
         self._rpdo = []             # (message, pdo, sources)
         u_index = {s: j for j, s in enumerate(inputs)}
         for nd in m.nodes:
@@ -360,14 +369,15 @@ class CanopenDriver(Driver):
             try:
                 self._write_stats()
             except Exception as exc:   # statistics must never keep the devices from being shut down
-                import logging
-
-                logging.getLogger(__name__).warning("canopen: could not write the statistics: %s", exc)
+                log.warning("canopen: could not write the statistics: %s", exc)
         try:
             if self._bus is not None and self._map is not None and hasattr(self, "_rpdo"):
                 zero = np.zeros(len(self.rig.input_channels))
                 for cw in (cm.CW_ENABLE_OPERATION, cm.CW_SHUTDOWN):   # zero torque applied, then disabled
                     self._send_rpdos(zero, cw)
+                    if self._ctr_n:
+                        self._ctr = self._ctr % self._ctr_n + 1
+                        self._sync_msg.data[0] = self._ctr
                     self._bus.send(self._sync_msg)
                     time.sleep(min(0.01, self._timeout))
                 import can
@@ -403,7 +413,11 @@ class CanopenDriver(Driver):
         TPDO, :meth:`_anchor`) and re-anchored at the newest SYNC after two whole SYNC intervals
         without a frame of that TPDO (a device that fell silent answers the SYNC it hears next; one
         answering within two periods never leaves two intervals empty). A device that skips exactly
-        one answer is from then on counted one cycle old: wrong on the safe side."""
+        one answer is from then on counted one cycle old: wrong on the safe side.
+
+        Age by the SYNC counter, for a TPDO that maps ``sync_counter`` (``[sync] counter`` = N set):
+        the frame carries the counter c of the SYNC it answers; with c_now the last SYNC's counter,
+        it answers SYNC ``syncs − (c_now − c) mod N`` (exact for frames less than N SYNCs old)."""
         hit = self._tpdo.get(msg.arbitration_id)
         if hit is None:
             ni = self._emcy_cob.get(msg.arbitration_id)
@@ -421,7 +435,12 @@ class CanopenDriver(Driver):
             return -1
         pdo.decode_into(msg.data, self._vals, slots)
         self._received += 1
-        n = self._syncs if self._quiet[k] >= 2 else min(self._answers[k] + 1, self._syncs)
+        cs = self._cslot[k]
+        if cs >= 0:   # the device says which SYNC this answers: exact, whatever was skipped or late
+            n = self._syncs - (self._ctr - int(self._vals[cs])) % self._ctr_n
+            n = max(self._answers[k], min(n, self._syncs))
+        else:
+            n = self._syncs if self._quiet[k] >= 2 else min(self._answers[k] + 1, self._syncs)
         self._quiet[k] = 0
         self._seen[k] = True
         self._answers[k] = n
@@ -456,6 +475,9 @@ class CanopenDriver(Driver):
             quiet[k] = 0 if seen[k] else quiet[k] + 1
             seen[k] = False
         self._syncs += 1
+        if self._ctr_n:
+            self._ctr = self._ctr % self._ctr_n + 1
+            self._sync_msg.data[0] = self._ctr
         try:
             bus.send(self._sync_msg)
         except can.CanError as exc:

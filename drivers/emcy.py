@@ -79,6 +79,7 @@ CODES: dict[int, str] = {
     0x8150: "CAN-ID collision",
     0x8210: "PDO not processed: length error",
     0x8220: "PDO length exceeded",
+    0x8240: "unexpected SYNC data length",
     0x8250: "RPDO timeout",
     0x8400: "velocity / speed controller",
     0x8500: "position controller",

@@ -95,6 +95,7 @@ def _od(node: cm.NodeMap):
     add_var(0x1000, "u32", _DEVICE_TYPE[node.profile], "device type")
     add_var(0x1017, "u16", 0, "producer heartbeat time")
     add_var(0x1001, "u8", 0, "error register")
+    add_var(0x1019, "u8", 0, "synchronous counter overflow value")
     if node.profile == "cia402":
         for index, typ, default in ((0x603F, "u16", 0), (0x6040, "u16", 0),
                                     (0x6041, "u16", cm.STATUSWORD["switch on disabled"]),
@@ -137,6 +138,8 @@ class _Device:
         self.fault = False
         self.error_code = 0          # 0x603F while in fault
         self._cw = 0                 # the last controlword (a fault reset is bit 7's rising edge)
+        self.sync_dlc = 0            # the SYNC length 0x1019 implies (0, or 1 with a counter), set at NMT start
+        self.sync_dlc_reported = False
         # object (index, sub) → entry of the mapping file: the device's wiring and units
         self.objects = {(e.index, e.subindex): e for p in node.rpdos + node.tpdos for e in p.entries}
         self.rpdos: dict[int, tuple[cm.Pdo, list[str]]] = {}
@@ -441,6 +444,8 @@ class CanEmulator:
                 continue
             if cmd == cm.NMT_START:
                 dev.rebuild_pdos()
+                dev.sync_dlc = 1 if dev.raw(0x1019) else 0
+                dev.sync_dlc_reported = False
                 dev.operational = True
             elif cmd in (cm.NMT_STOP, cm.NMT_PRE_OPERATIONAL):
                 dev.operational = False
@@ -484,12 +489,16 @@ class CanEmulator:
         values = dict(zip(self.outputs, y.tolist()))
         if self.rig.kind == "flexible_arm":
             values["motor_velocity"] = values["theta_dot"]
+        values["sync_counter"] = data[0] if len(data) else 0   # echoed in a TPDO that maps it
         net = self._network
         if net is None:   # stopping
             return
         for dev in self._devices:
             if not dev.operational:
                 continue
+            if len(data) != dev.sync_dlc and not dev.sync_dlc_reported:   # CiA 301: 0x1019 and the SYNC disagree
+                dev.sync_dlc_reported = True
+                dev.emcy(0x8240)
             values["statusword"] = dev.statusword
             for pdo, buf in dev.tpdos:
                 pdo.encode([values.get(e.signal, 0.0) for e in pdo.entries], buf)
