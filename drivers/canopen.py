@@ -241,10 +241,16 @@ class CanopenDriver(Driver):
             return struct.unpack_from("<" + cm.TYPES[typ][0], data)[0]
 
         for nd in m.nodes:
-            if m.sync_counter:   # CiA 301 0x1019: every consumer expects SYNCs of 1 byte, counting 1..N
-                sdo_write(nd, 0x1019, 0, "u8", m.sync_counter)
             for w in nd.sdo:
                 sdo_write(nd, w.index, w.subindex, w.type, w.value)
+            # CiA 301 0x1019: every consumer expects SYNCs of 1 byte, counting 1..N (a value the node's
+            # own sdo list writes wins)
+            if m.sync_counter and not any(w.index == 0x1019 for w in nd.sdo):
+                try:
+                    sdo_write(nd, 0x1019, 0, "u8", m.sync_counter)
+                except DriverError as exc:
+                    raise DriverError(f"{exc}. A device without the SYNC counter object 0x1019: set [sync] "
+                                      "counter = 0 in the mapping file") from exc
             if m.configure_pdos:       # CiA 301 §7.4.8: disable, clear, map, count, enable
                 for comm, mapping, pdos in ((0x1400, 0x1600, nd.rpdos), (0x1800, 0x1A00, nd.tpdos)):
                     for p in pdos:

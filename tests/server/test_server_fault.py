@@ -84,4 +84,6 @@ def test_start_on_a_faulted_drive_names_the_fault_and_the_reset_clears_it(client
     amp = out["amplifiers"][0]
     assert (amp["node"], amp["was"], amp["fault_hex"], amp["fault"], amp["now"], amp["cleared"]) == \
         ("amplifier", "fault", "0x3210", "DC-link over-voltage", "switch on disabled", True)
-    assert [e["reset"] for e in amp["emcy"]] == [True] and out["faults_cleared"] == ["amplifier"]
+    # the EMCYs heard meanwhile end with the error reset (the emulator's boot-time fault EMCY may come first)
+    assert amp["emcy"][-1]["reset"] and all(e["code"] == 0x3210 for e in amp["emcy"][:-1])
+    assert out["faults_cleared"] == ["amplifier"]
