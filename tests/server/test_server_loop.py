@@ -191,6 +191,53 @@ def test_device_fault_stops_with_error():
     assert r.run_once() is False and r.stop_reason == "error" and "CiA 402" in r.stop_detail
 
 
+class ReportingDriver(FakeDriver):
+    """A fake driver with a fault report (asked only after the zero is written) that may fail."""
+
+    def __init__(self, rig, report="0x603F = 0x2310", fail=False):
+        super().__init__(rig)
+        self.report, self.fail, self.asked_after = report, fail, None
+
+    def fault_report(self):
+        self.asked_after = len(self.written)
+        if self.fail:
+            raise RuntimeError("no SDO answer")
+        return self.report
+
+
+def test_device_events_are_forwarded_before_the_stop_and_the_fault_report_ends_the_detail():
+    drv = ReportingDriver(ARM)
+    seen = []
+    r, clock, _ = runner(driver=drv, notify=lambda kind, payload: seen.append((kind, payload)))
+    cycle(r, clock, 3)
+    drv.events.append({"kind": "emcy", "payload": {"code": 0x2310}})
+    drv.m.fault = "amplifier 'amplifier' (id 1): EMCY 0x2310 continuous over-current"
+    assert r.run_once() is False
+    assert [k for k, _ in seen] == ["device", "stopped"]
+    assert seen[0][1] == {"kind": "emcy", "t": pytest.approx(0.003), "cycle": 3, "payload": {"code": 0x2310}}
+    assert r.stop_detail == "amplifier 'amplifier' (id 1): EMCY 0x2310 continuous over-current; 0x603F = 0x2310"
+    assert seen[1][1]["detail"] == r.stop_detail
+    assert drv.asked_after == 4 and drv.written[-1][0] == 0.0, "asked once the stopping cycle wrote zero"
+    assert not drv.events
+
+
+def test_a_failing_fault_report_does_not_hide_the_stop():
+    drv = ReportingDriver(ARM, fail=True)
+    r, clock, _ = runner(driver=drv)
+    cycle(r, clock, 2)
+    drv.m.fault = "amplifier fault"
+    assert r.run_once() is False and r.stop_reason == "error"
+    assert r.stop_detail == "amplifier fault; the fault report failed: RuntimeError: no SDO answer"
+
+
+def test_no_fault_report_for_other_stops():
+    drv = ReportingDriver(ARM)
+    r, clock, _ = runner(driver=drv)
+    cycle(r, clock, 2)
+    r.request_stop("stopped", "by the operator")
+    assert r.run_once() is False and r.stop_detail == "by the operator" and drv.asked_after is None
+
+
 @pytest.mark.parametrize("rig,y,name", [(ARM, [3.3, 0, 0, 0, 0], "theta"),
                                         (SCARA, [0, 1.7, 0.2, 0, 0, 0], "theta2"),
                                         (SCARA, [0, 0, -0.05, 0, 0, 0], "d3")])
