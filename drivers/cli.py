@@ -21,6 +21,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, help="noise seed")
     p.add_argument("--no-noise", action="store_true", help="ideal sensors")
     p.add_argument("--duration", type=float, help="stop after this many seconds (default: until Ctrl-C)")
+    p.add_argument("--fault-after", type=int, metavar="N", help="fault injection: the first amplifier goes to the "
+                   "CiA 402 fault state after N SYNCs (0: at boot) and sends its EMCY, until a fault reset")
+    p.add_argument("--fault-code", type=lambda v: int(v, 0), default=0x2310, metavar="CODE",
+                   help="the injected fault's error code (default 0x2310, continuous over-current)")
     p.set_defaults(func=run_emulate)
 
 
@@ -32,6 +36,10 @@ def run_emulate(args: argparse.Namespace) -> int:
     from plant.rig import load_rig
 
     rig = load_rig(args.rig)
+    if args.fault_after is not None and args.fault_after < 0:
+        raise InputError(f"--fault-after {args.fault_after}: must be a number of SYNCs >= 0")
+    if not 0x1000 <= args.fault_code <= 0xFFFF:
+        raise InputError(f"--fault-code 0x{args.fault_code:X}: must be an error code in [0x1000, 0xFFFF]")
     cfg = {"interface": args.interface, "channel": args.channel}
     if args.bitrate:
         cfg["bitrate"] = args.bitrate
@@ -39,7 +47,7 @@ def run_emulate(args: argparse.Namespace) -> int:
         print("note: python-can's 'virtual' bus exists only inside one process; use the canopen driver's "
               "'emulator' option for that, or socketcan (vcan) / a real adapter here", file=sys.stderr)
     emu = CanEmulator(rig, cfg, map_file=args.map_file, effects=args.effect, seed=args.seed,
-                      noise=not args.no_noise)
+                      noise=not args.no_noise, fault_after=args.fault_after, fault_code=args.fault_code)
     nodes = ", ".join(f"{n.name} (node {n.node_id}, {n.profile})" for n in emu.map.nodes)
     try:
         emu.start()
