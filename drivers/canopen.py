@@ -322,6 +322,7 @@ class CanopenDriver(Driver):
         #: EMCY COB-ID → node index; per node, the last fault EMCY's text (cleared by an error-reset EMCY)
         self._emcy_cob = {em.EMCY_BASE + nd.node_id: ni for ni, nd in enumerate(m.nodes)}
         self._emcy_fault: dict[int, str] = {}
+        self._emcy_count = 0
         #: the SYNC; with a counter (0x1019 = N) its one data byte counts 1, 2 … N, 1 … (CiA 301 §7.2.5)
         self._ctr_n = m.sync_counter
         self._ctr = 0                # the last SYNC's counter (kept across the anchor's reset of _syncs)
@@ -457,6 +458,7 @@ class CanopenDriver(Driver):
         0x0000) is held as the node's fault until the node sends an error reset."""
         nd = self._map.nodes[ni]
         e = em.decode(data)
+        self._emcy_count += 1
         who = f"{'amplifier' if nd.profile == 'cia402' else 'device'} {nd.name!r} (id {nd.node_id})"
         text = f"{who}: {e.text()}"
         if e.reset:
@@ -682,7 +684,7 @@ class CanopenDriver(Driver):
         silent = [nd.name for nd, k in zip(self._map.nodes, self._node_missed) if k]
         detail = self._detail or (f"silent for the last SYNC(s): {', '.join(silent)}" if silent else "")
         counters: dict[str, Any] = {"syncs": self._syncs, "missed": self._missed, "stale": self._stale_cycles,
-                                    "late_frames": self._late}
+                                    "late_frames": self._late, "emcy": self._emcy_count}
         counters.update({f"{nd.name}_missed_in_row": k for nd, k in zip(self._map.nodes, self._node_missed)})
         return Health(self._state == "open", self._state, detail, counters)
 

@@ -165,7 +165,7 @@ def test_daq_emcy_is_a_fault_until_its_error_reset(bench, channel):
             other.send(can.Message(arbitration_id=0x82, data=em.encode(0), is_extended_id=False))
             assert drv.read().fault is None
             got = [(e["kind"], e["payload"]["node"], e["payload"]["code"]) for e in drv.events]
-            assert got == [("emcy", "daq", 0x5000), ("emcy", "daq", 0)]
+            assert got == [("emcy", "daq", 0x5000), ("emcy", "daq", 0)] and drv.health().counters["emcy"] == 2
     finally:
         other.shutdown()
 
