@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from pydantic import Field, field_validator
 
+from drivers import canopen_faults as cf
 from drivers import canopen_map as cm
 from drivers import emcy as em
 from drivers.base import Command, Driver, DriverError, DriverOptions, Health, Measurement, n_outputs
@@ -585,17 +586,10 @@ class CanopenDriver(Driver):
         return "; ".join(out)
 
     def reset_faults(self, node: str | None = None, timeout_s: float = 2.0) -> list[dict[str, Any]]:
-        """Fault reset (CiA 402 §6.3: a rising edge of controlword bit 7) of every amplifier, or of
-        ``node``, with the driver closed: opens the bus, and per amplifier reads the statusword;
-        one in fault has its error code 0x603F read, gets controlword 0x00 → 0x80 → 0x00 by SDO
-        and must leave the fault state within ``timeout_s``. Nothing else is sent (no NMT, no
-        enable): the drive stays disabled until the next start.
-
-        Returns per amplifier ``{"node", "node_id", "was", "fault_code", "fault_hex", "fault",
-        "now", "cleared", "emcy": [...]}``. Raises :class:`plant.errors.InputError` for an unknown
-        ``node``, DriverError when a device does not answer."""
-        import canopen
-
+        """Fault reset of every amplifier, or of ``node``, with the driver closed: opens the bus,
+        runs :func:`drivers.canopen_faults.reset_faults` on it, closes it. Raises
+        :class:`plant.errors.InputError` for an unknown ``node``, DriverError when a device does
+        not answer."""
         if self.is_open:
             raise DriverError("canopen: reset_faults() needs the driver closed (the loop owns an open one)")
         m = cm.load_map(self.options.map_file, self.rig.kind, self._n_gauges(self.rig))
@@ -606,77 +600,13 @@ class CanopenDriver(Driver):
                 raise InputError(f"node = {node!r}: not an amplifier of the {self.rig.kind} mapping; amplifiers: "
                                  f"{', '.join(nd.name for nd in m.nodes if nd.profile == 'cia402')}")
         self._open_bus()
-        net = canopen.Network(self._bus)
-        net.NOTIFIER_CYCLE = 0.02
-        seen: dict[int, list[dict[str, Any]]] = {nd.node_id: [] for nd in amps}
-        out = []
         try:
-            net.connect()
-            for nd in amps:
-                net.subscribe(em.EMCY_BASE + nd.node_id,
-                              lambda cob, data, ts: seen[cob - em.EMCY_BASE].append(em.decode(data).as_dict()))
-            for nd in amps:
-                rn = canopen.RemoteNode(nd.node_id, canopen.ObjectDictionary())
-                net.add_node(rn)
-                rn.sdo.RESPONSE_TIMEOUT = self.options.sdo_timeout_s
-
-                def sdo(op: str, index: int, value: int | None = None) -> int:
-                    try:
-                        if op == "w":
-                            rn.sdo.download(index, 0, struct.pack("<H", value))
-                            return value
-                        return struct.unpack_from("<H", rn.sdo.upload(index, 0).ljust(2, b"\0"))[0]
-                    except Exception as exc:
-                        raise DriverError(f"canopen: amplifier {nd.name!r} (id {nd.node_id}): SDO "
-                                          f"{'write' if op == 'w' else 'read'} 0x{index:04X} failed ({exc}); "
-                                          "check wiring, bitrate and node id") from exc
-
-                was = cm.statusword_state(sdo("r", 0x6041))
-                code = sdo("r", 0x603F)
-                now = was
-                if was in ("fault", "fault reaction active"):
-                    for cw in (0x00, cm.CW_FAULT_RESET, 0x00):   # bit 7 low, rising edge, low again
-                        sdo("w", 0x6040, cw)
-                    deadline = time.monotonic() + timeout_s
-                    while (now := cm.statusword_state(sdo("r", 0x6041))) in ("fault", "fault reaction active"):
-                        if time.monotonic() > deadline:
-                            break
-                        time.sleep(0.005)
-                out.append({"node": nd.name, "node_id": nd.node_id, "was": was, "fault_code": code,
-                            "fault_hex": f"0x{code:04X}", "fault": em.describe(code), "now": now,
-                            "cleared": now not in ("fault", "fault reaction active")})
-            time.sleep(0.02)   # let an error-reset EMCY sent with the state change arrive
-            for r in out:
-                r["emcy"] = seen[r["node_id"]]
+            return cf.reset_faults(self._bus, amps, self.options.sdo_timeout_s, timeout_s)
         finally:
-            self._shutdown_bus(net)
-        return out
+            self._shutdown_bus(None)
 
     def _sdo_upload(self, node_id: int, index: int, sub: int) -> bytes:
-        """Expedited SDO upload (CiA 301 §7.2.4.3.3) on the raw bus; frames of other kinds that
-        arrive meanwhile are taken as in a cycle (an EMCY is kept). Raises DriverError."""
-        import can
-
-        bus = self._bus
-        bus.send(can.Message(arbitration_id=0x600 + node_id, is_extended_id=False,
-                             data=bytes((0x40, index & 0xFF, index >> 8, sub, 0, 0, 0, 0))))
-        deadline = time.monotonic() + self.options.sdo_timeout_s
-        while (left := deadline - time.monotonic()) > 0:
-            msg = bus.recv(left)
-            if msg is None:
-                break
-            d = msg.data
-            if msg.arbitration_id != 0x580 + node_id or len(d) < 8 or (d[1] | d[2] << 8, d[3]) != (index, sub):
-                self._take(msg)
-                continue
-            where = f"node {node_id}: SDO read 0x{index:04X}:{sub:02X}"
-            if d[0] == 0x80:
-                raise DriverError(f"{where} aborted (code 0x{struct.unpack_from('<I', d, 4)[0]:08X})")
-            if d[0] & 0xE0 != 0x40 or not d[0] & 0x02:
-                raise DriverError(f"{where}: not an expedited answer (command 0x{d[0]:02X})")
-            return bytes(d[4:8 - ((d[0] >> 2) & 3 if d[0] & 1 else 0)])
-        raise DriverError(f"node {node_id}: no answer to SDO read 0x{index:04X}:{sub:02X} within "
-                          f"{self.options.sdo_timeout_s:g} s")
+        return cf.sdo_upload(self._bus, node_id, index, sub, self.options.sdo_timeout_s, self._take)
 
     def health(self) -> Health:
         if self._bus is None:
