@@ -31,6 +31,7 @@ never runs on the loop process's GIL (docs/canopen.md says why).
 
 from __future__ import annotations
 
+import logging
 import struct
 import time
 from typing import Any
@@ -38,10 +39,14 @@ from typing import Any
 import numpy as np
 from pydantic import Field, field_validator
 
+from drivers import canopen_faults as cf
 from drivers import canopen_map as cm
+from drivers import emcy as em
 from drivers.base import Command, Driver, DriverError, DriverOptions, Health, Measurement, n_outputs
 from plant.errors import InputError
 from plant.rig import Rig
+
+log = logging.getLogger(__name__)
 
 
 class EmulatorOptions(DriverOptions):
@@ -55,6 +60,12 @@ class EmulatorOptions(DriverOptions):
                                                    "map_file); differs from the driver's to rehearse configure_pdos")
     reply_delay_ms: float = Field(0.0, ge=0, le=1000, description="fault injection: answer each SYNC this much later "
                                                                   "(a slow device), ms")
+    fault_after: int | None = Field(None, ge=0, description="fault injection: the first amplifier goes to the CiA "
+                                    "402 fault state after this many SYNCs (0: it boots in fault), sends an EMCY "
+                                    "with fault_code and holds it in 0x603F until a fault reset (controlword bit 7 "
+                                    "rising edge)")
+    fault_code: int = Field(0x2310, ge=0x1000, le=0xFFFF, description="the injected fault's error code "
+                            "(0x2310 continuous over-current, 0x3210 DC-link over-voltage, 0x4310 drive temperature …)")
     priority: int | None = Field(None, ge=0, le=99, description="SCHED_FIFO priority of the emulator process, best "
                                  "effort (0: SCHED_OTHER; None: one above the opening process's real-time priority, "
                                  "else 51, one above the loop's default: it stands in for hardware, which never "
@@ -136,11 +147,35 @@ class CanopenDriver(Driver):
 
     # ---- open / close
     def _open(self) -> None:
-        import can
         import canopen
 
+        self._open_bus()
+        m = self._map
+        net = canopen.Network(self._bus)
+        net.NOTIFIER_CYCLE = 0.02
+        try:
+            net.connect()
+            self._configure(net, m)
+        except Exception:
+            self._shutdown_bus(net)
+            raise
+        net.notifier.stop(1.0)     # from here on the loop owns the bus: raw frames only
+        self._build_cyclic(m)
+        while (msg := self._bus.recv(0.0)) is not None:
+            self._take(msg)        # an EMCY sent during the bring-up is still kept
+        try:
+            self._anchor()
+        except Exception:
+            self._shutdown_bus(None)
+            raise
+        self._state = "open"
+
+    def _open_bus(self) -> None:
+        """Load the mapping and open the bus (or start the emulator and take its end of the pair)."""
+        import can
+
         o = self.options
-        self._map = m = cm.load_map(o.map_file, self.rig.kind, self._n_gauges(self.rig))
+        self._map = cm.load_map(o.map_file, self.rig.kind, self._n_gauges(self.rig))
         cfg = _bus_config(o)
         if o.emulator is not None:
             e = o.emulator
@@ -148,7 +183,7 @@ class CanopenDriver(Driver):
 
             self._emu = EmulatorProcess(self.rig, map_file=e.map_file or o.map_file, effects=e.effects, seed=e.seed, noise=e.noise,
                                         silence_after=e.silence_after, reply_delay_ms=e.reply_delay_ms,
-                                        priority=e.priority,
+                                        fault_after=e.fault_after, fault_code=e.fault_code, priority=e.priority,
                                         start_timeout_s=e.start_timeout_s)
             try:
                 self._bus = self._emu.start()
@@ -160,24 +195,6 @@ class CanopenDriver(Driver):
                 self._bus = can.Bus(**cfg)
             except Exception as exc:
                 raise DriverError(f"canopen: cannot open python-can bus {cfg}: {exc}") from exc
-        net = canopen.Network(self._bus)
-        net.NOTIFIER_CYCLE = 0.02
-        try:
-            net.connect()
-            self._configure(net, m)
-        except Exception:
-            self._shutdown_bus(net)
-            raise
-        net.notifier.stop(1.0)     # from here on the loop owns the bus: raw frames only
-        self._build_cyclic(m)
-        while self._bus.recv(0.0) is not None:
-            pass
-        try:
-            self._anchor()
-        except Exception:
-            self._shutdown_bus(None)
-            raise
-        self._state = "open"
 
     def _anchor(self) -> None:
         """One SYNC, and every mapped TPDO must answer it within ``sdo_timeout_s``: a bring-up
@@ -227,6 +244,14 @@ class CanopenDriver(Driver):
         for nd in m.nodes:
             for w in nd.sdo:
                 sdo_write(nd, w.index, w.subindex, w.type, w.value)
+            # CiA 301 0x1019: every consumer expects SYNCs of 1 byte, counting 1..N (a value the node's
+            # own sdo list writes wins)
+            if m.sync_counter and not any(w.index == 0x1019 for w in nd.sdo):
+                try:
+                    sdo_write(nd, 0x1019, 0, "u8", m.sync_counter)
+                except DriverError as exc:
+                    raise DriverError(f"{exc}. A device without the SYNC counter object 0x1019: set [sync] "
+                                      "counter = 0 in the mapping file") from exc
             if m.configure_pdos:       # CiA 301 §7.4.8: disable, clear, map, count, enable
                 for comm, mapping, pdos in ((0x1400, 0x1600, nd.rpdos), (0x1800, 0x1A00, nd.tpdos)):
                     for p in pdos:
@@ -242,6 +267,12 @@ class CanopenDriver(Driver):
         for nd in m.nodes:
             if nd.profile != "cia402":
                 continue
+            if cm.statusword_state(sdo_read(nd, 0x6041, 0, "u16")) in ("fault", "fault reaction active"):
+                code = sdo_read(nd, 0x603F, 0, "u16")
+                raise DriverError(f"canopen: amplifier {nd.name!r} (id {nd.node_id}) is in the CiA 402 fault state: "
+                                  f"error code 0x603F = 0x{code:04X} ({em.describe(code)}). Remove the cause, then "
+                                  f"reset the fault (POST /api/drivers/canopen/fault-reset, or the dashboard's "
+                                  f"'Fault reset' button) and start again")
             for cw, want in ((cm.CW_SHUTDOWN, "ready to switch on"), (cm.CW_SWITCH_ON, "switched on"),
                              (cm.CW_ENABLE_OPERATION, "operation enabled")):
                 sdo_write(nd, 0x6040, 0, "u16", cw)
@@ -289,7 +320,18 @@ class CanopenDriver(Driver):
         self._node_age = [0] * len(m.nodes)
         self._node_names = {ni: nd.name for ni, nd in enumerate(m.nodes)}
         self._length_fault: str | None = None
-        self._sync_msg = can.Message(arbitration_id=m.sync_cob_id, data=b"", is_extended_id=False)
+        #: EMCY COB-ID → node index; per node, the last fault EMCY's text (cleared by an error-reset EMCY)
+        self._emcy_cob = {em.EMCY_BASE + nd.node_id: ni for ni, nd in enumerate(m.nodes)}
+        self._emcy_fault: dict[int, str] = {}
+        self._emcy_count = 0
+        #: the SYNC; with a counter (0x1019 = N) its one data byte counts 1, 2 … N, 1 … (CiA 301 §7.2.5)
+        self._ctr_n = m.sync_counter
+        self._ctr = 0                # the last SYNC's counter (kept across the anchor's reset of _syncs)
+        self._sync_msg = can.Message(arbitration_id=m.sync_cob_id, data=bytearray(1 if m.sync_counter else 0),
+                                     is_extended_id=False)
+        #: per TPDO, the slot of its sync_counter entry (the counter of the SYNC it answers), or −1
+        self._cslot = [next((sl for e, sl in zip(p.entries, slots) if e.signal == "sync_counter"), -1)
+                       for (p, slots, _, _) in sorted(self._tpdo.values(), key=lambda h: h[2])]
         self._rpdo = []             # (message, pdo, sources)
         u_index = {s: j for j, s in enumerate(inputs)}
         for nd in m.nodes:
@@ -298,6 +340,7 @@ class CanopenDriver(Driver):
                 src = [(-1, e) if e.signal == "controlword" else (u_index.get(e.signal, -2), e) for e in p.entries]
                 self._rpdo.append((msg, p, src))
         self._raws = [[0] * len(p.entries) for _, p, _ in self._rpdo]
+        self._zero_u = np.zeros(len(inputs))
         period = self.rig.sampling.period
         to = self.options.response_timeout_ms
         self._timeout = to / 1000.0 if to is not None else 0.7 * period
@@ -334,14 +377,15 @@ class CanopenDriver(Driver):
             try:
                 self._write_stats()
             except Exception as exc:   # statistics must never keep the devices from being shut down
-                import logging
-
-                logging.getLogger(__name__).warning("canopen: could not write the statistics: %s", exc)
+                log.warning("canopen: could not write the statistics: %s", exc)
         try:
             if self._bus is not None and self._map is not None and hasattr(self, "_rpdo"):
                 zero = np.zeros(len(self.rig.input_channels))
                 for cw in (cm.CW_ENABLE_OPERATION, cm.CW_SHUTDOWN):   # zero torque applied, then disabled
                     self._send_rpdos(zero, cw)
+                    if self._ctr_n:
+                        self._ctr = self._ctr % self._ctr_n + 1
+                        self._sync_msg.data[0] = self._ctr
                     self._bus.send(self._sync_msg)
                     time.sleep(min(0.01, self._timeout))
                 import can
@@ -377,9 +421,16 @@ class CanopenDriver(Driver):
         TPDO, :meth:`_anchor`) and re-anchored at the newest SYNC after two whole SYNC intervals
         without a frame of that TPDO (a device that fell silent answers the SYNC it hears next; one
         answering within two periods never leaves two intervals empty). A device that skips exactly
-        one answer is from then on counted one cycle old: wrong on the safe side."""
+        one answer is from then on counted one cycle old: wrong on the safe side.
+
+        Age by the SYNC counter, for a TPDO that maps ``sync_counter`` (``[sync] counter`` = N set):
+        the frame carries the counter c of the SYNC it answers; with c_now the last SYNC's counter,
+        it answers SYNC ``syncs − (c_now − c) mod N`` (exact for frames less than N SYNCs old)."""
         hit = self._tpdo.get(msg.arbitration_id)
         if hit is None:
+            ni = self._emcy_cob.get(msg.arbitration_id)
+            if ni is not None:
+                self._on_emcy(ni, msg.data)
             return -1
         pdo, slots, k, ni = hit
         if len(msg.data) != pdo.size:
@@ -392,11 +443,32 @@ class CanopenDriver(Driver):
             return -1
         pdo.decode_into(msg.data, self._vals, slots)
         self._received += 1
-        n = self._syncs if self._quiet[k] >= 2 else min(self._answers[k] + 1, self._syncs)
+        cs = self._cslot[k]
+        if cs >= 0:   # the device says which SYNC this answers: exact, whatever was skipped or late
+            n = self._syncs - (self._ctr - int(self._vals[cs])) % self._ctr_n
+            n = max(self._answers[k], min(n, self._syncs))
+        else:
+            n = self._syncs if self._quiet[k] >= 2 else min(self._answers[k] + 1, self._syncs)
         self._quiet[k] = 0
         self._seen[k] = True
         self._answers[k] = n
         return self._syncs - n
+
+    def _on_emcy(self, ni: int, data) -> None:
+        """An emergency frame of node ``ni``: queued as a session event; a fault one (any code but
+        0x0000) is held as the node's fault until the node sends an error reset."""
+        nd = self._map.nodes[ni]
+        e = em.decode(data)
+        self._emcy_count += 1
+        who = f"{'amplifier' if nd.profile == 'cia402' else 'device'} {nd.name!r} (id {nd.node_id})"
+        text = f"{who}: {e.text()}"
+        if e.reset:
+            self._emcy_fault.pop(ni, None)
+        else:
+            self._emcy_fault[ni] = text
+        self.events.append({"kind": "emcy", "payload": {"node": nd.name, "node_id": nd.node_id, **e.as_dict(),
+                                                         "text": text}})
+        log.warning("canopen: %s", text)
 
     def read(self) -> Measurement:
         import can
@@ -412,6 +484,9 @@ class CanopenDriver(Driver):
             quiet[k] = 0 if seen[k] else quiet[k] + 1
             seen[k] = False
         self._syncs += 1
+        if self._ctr_n:
+            self._ctr = self._ctr % self._ctr_n + 1
+            self._sync_msg.data[0] = self._ctr
         try:
             bus.send(self._sync_msg)
         except can.CanError as exc:
@@ -464,6 +539,9 @@ class CanopenDriver(Driver):
                 m.fault = (f"amplifier {name!r} left operation enabled: it is {st!r} (statusword 0x{sw:04X}); "
                            "the command is stopped")
                 self._state = "fault"
+        if self._emcy_fault:
+            emcy = "; ".join(self._emcy_fault.values())
+            m.fault = emcy if m.fault is None else f"{m.fault}; {emcy}"
         if m.fault is not None and self._state != "fault":
             self._state = "fault"
         return m
@@ -473,10 +551,62 @@ class CanopenDriver(Driver):
 
         if self._bus is None:
             raise DriverError("canopen driver: write() before open()")
-        try:
-            self._send_rpdos(command.u, cm.CW_ENABLE_OPERATION)
+        try:   # a drive reporting anything but operation enabled is never sent a non-zero torque
+            self._send_rpdos(command.u if self._state != "fault" else self._zero_u, cm.CW_ENABLE_OPERATION)
         except can.CanError as exc:
             self._state, self._detail = "bus-off", f"RPDO not sent: {exc}"
+
+    # ---- faults: outside the cycle
+    def fault_report(self) -> str:
+        """Each amplifier in the fault state (statusword) or that sent a fault EMCY: its error code
+        0x603F, read by SDO (expedited upload on the raw bus: the loop has stopped sending SYNCs)."""
+        if self._bus is None or not hasattr(self, "_status_slots"):
+            return ""
+        faulted = {ni for ni in self._emcy_fault}
+        for ni, nd in enumerate(self._map.nodes):
+            sl = self._aux.get(f"{nd.name}.statusword", -1)
+            if nd.profile == "cia402" and sl >= 0 and \
+                    cm.statusword_state(int(self._vals[sl])) in ("fault", "fault reaction active"):
+                faulted.add(ni)
+        out = []
+        for ni in sorted(faulted):
+            nd = self._map.nodes[ni]
+            if nd.profile != "cia402":
+                continue
+            try:
+                code = struct.unpack_from("<H", self._sdo_upload(nd.node_id, 0x603F, 0).ljust(2, b"\0"))[0]
+            except DriverError as exc:
+                out.append(f"amplifier {nd.name!r}: {exc}")
+                continue
+            out.append(f"amplifier {nd.name!r} (id {nd.node_id}) error code 0x603F = 0x{code:04X} "
+                       f"({em.describe(code)}); reset the fault before the next start")
+            self.events.append({"kind": "fault", "payload": {"node": nd.name, "node_id": nd.node_id, "code": code,
+                                                              "code_hex": f"0x{code:04X}", "words": em.describe(code),
+                                                              "text": out[-1]}})
+        return "; ".join(out)
+
+    def reset_faults(self, node: str | None = None, timeout_s: float = 2.0) -> list[dict[str, Any]]:
+        """Fault reset of every amplifier, or of ``node``, with the driver closed: opens the bus,
+        runs :func:`drivers.canopen_faults.reset_faults` on it, closes it. Raises
+        :class:`plant.errors.InputError` for an unknown ``node``, DriverError when a device does
+        not answer."""
+        if self.is_open:
+            raise DriverError("canopen: reset_faults() needs the driver closed (the loop owns an open one)")
+        m = cm.load_map(self.options.map_file, self.rig.kind, self._n_gauges(self.rig))
+        amps = [nd for nd in m.nodes if nd.profile == "cia402"]
+        if node is not None:
+            amps = [nd for nd in amps if nd.name == node]
+            if not amps:
+                raise InputError(f"node = {node!r}: not an amplifier of the {self.rig.kind} mapping; amplifiers: "
+                                 f"{', '.join(nd.name for nd in m.nodes if nd.profile == 'cia402')}")
+        self._open_bus()
+        try:
+            return cf.reset_faults(self._bus, amps, self.options.sdo_timeout_s, timeout_s)
+        finally:
+            self._shutdown_bus(None)
+
+    def _sdo_upload(self, node_id: int, index: int, sub: int) -> bytes:
+        return cf.sdo_upload(self._bus, node_id, index, sub, self.options.sdo_timeout_s, self._take)
 
     def health(self) -> Health:
         if self._bus is None:
@@ -484,7 +614,7 @@ class CanopenDriver(Driver):
         silent = [nd.name for nd, k in zip(self._map.nodes, self._node_missed) if k]
         detail = self._detail or (f"silent for the last SYNC(s): {', '.join(silent)}" if silent else "")
         counters: dict[str, Any] = {"syncs": self._syncs, "missed": self._missed, "stale": self._stale_cycles,
-                                    "late_frames": self._late}
+                                    "late_frames": self._late, "emcy": self._emcy_count}
         counters.update({f"{nd.name}_missed_in_row": k for nd, k in zip(self._map.nodes, self._node_missed)})
         return Health(self._state == "open", self._state, detail, counters)
 
