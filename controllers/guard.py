@@ -27,6 +27,7 @@ holds whatever the damping, is the part of that physics it enforces.
 from __future__ import annotations
 
 from dataclasses import replace
+from functools import lru_cache
 from typing import Any, Iterable
 
 import numpy as np
@@ -42,6 +43,7 @@ def with_hub_inertia(rig: FlexArmRig, inertia: float) -> FlexArmRig:
     return replace(rig, hub=replace(rig.hub, inertia=float(inertia)))
 
 
+@lru_cache(maxsize=32)
 def effective_inertia(rig: FlexArmRig, max_modes: int = 16) -> float:
     """J_eff = h / B[θ̇], kg m²: the inertia a torque meets within one sample (ZOH).
 

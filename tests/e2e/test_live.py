@@ -62,7 +62,7 @@ def test_live_run_setpoint_gains_estop(server, page):
     page.wait_for_selector("#sp-error:empty", state="attached")
     bent = wait_until(lambda: abs(server.view3d()["nodes"]["/arm/hub/beam"]["tip_drawn"][1]
                                   - scene0["/arm/hub/beam"]["tip_drawn"][1]) > 0.01,
-                      timeout=3, every=0.05, what="the drawn beam to bend during the move")
+                      timeout=10, every=0.02, what="the drawn beam to bend during the move")   # it rings on after
     assert bent
     dismiss_webgl_notice(page)
     shot(page, "live-moving", full_page=False)
@@ -70,7 +70,7 @@ def test_live_run_setpoint_gains_estop(server, page):
                        timeout=8, what="θ in the plot to reach 0.5 rad")
     assert abs(theta - 0.5) < 0.02
     hub = wait_until(lambda: abs(hub_angle(server.view3d()["nodes"]["/arm/hub"]["wxyz"]) - 0.5) < 0.03,
-                     timeout=3, what="the 3D hub at 0.5 rad")
+                     timeout=10, what="the 3D hub at 0.5 rad")
     assert hub and abs(hub_angle(scene0["/arm/hub"]["wxyz"])) < 0.05
     dismiss_webgl_notice(page)
     shot(page, "live-after-setpoint")

@@ -25,13 +25,20 @@ OP = {"Authorization": f"Bearer {OPERATOR}"}
 VI = {"Authorization": f"Bearer {VIEWER}"}
 
 
+WATCHDOG_CYCLES = 100
+
+
 def make_settings(data_dir, **kw):
     from server.settings import Settings
 
     kw.setdefault("record_sessions", True)
-    # 5, the bound, rather than the default 3: on this shared 2-core VM the loop process with the
-    # in-process CAN emulator now and then misses 3 SYNC responses in a row while other suites run
-    kw.setdefault("loop", {"watchdog_cycles": 5})
+    # 100 cycles (100 ms) rather than the default 3: the emulator stands in for a drive with its own CPU, but
+    # here it shares this VM's two vCPUs with the loop, and the host takes them away for milliseconds at a time.
+    # Measured with a SCHED_FIFO thread waking every 1 ms (nothing of ours involved): with one core kept busy,
+    # p99 1.1 ms late, max 6.6 ms in 10 s; with a niced test suite beside it, p999 70 ms, max 80 ms, while the
+    # kernel counted 3-4 % steal. No priority inside the guest survives that, so a 5-cycle watchdog here trips
+    # on the host, not on the emulator. The watchdog's own edge is tested with a fake clock (test_server_loop).
+    kw.setdefault("loop", {"watchdog_cycles": WATCHDOG_CYCLES})
     return Settings(operator_token=OPERATOR, viewer_token=VIEWER, data_dir=data_dir, **kw)
 
 

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from srvhelp import OP, VI, VIEWER, start, stop_all, telemetry_until, tweaked_gains
+from srvhelp import OP, VI, VIEWER, WATCHDOG_CYCLES, start, stop_all, telemetry_until, tweaked_gains
 
 
 @pytest.fixture(autouse=True)
@@ -22,7 +22,8 @@ def samples(msgs, name):
 
 def run_whole_experiment(client, driver, driver_options):
     eid = start(client, driver=driver, driver_options=driver_options)
-    assert client.get(f"/api/experiments/{eid}", headers=VI).json()["state"] == "running"
+    exp = client.get(f"/api/experiments/{eid}", headers=VI).json()
+    assert exp["state"] == "running", (exp.get("end_reason"), exp.get("end_detail"), exp.get("error"))
     with client.websocket_connect(f"/ws/telemetry?experiment={eid}&token={VIEWER}") as ws:
         hello = json.loads(ws.receive_text())
         assert hello["type"] == "hello" and hello["rate_hz"] == 1000.0 and not hello["replay"]
@@ -44,7 +45,14 @@ def run_whole_experiment(client, driver, driver_options):
         new, key = tweaked_gains(gains, 1.1)
         r = client.put(f"/api/experiments/{eid}/gains", json={"gains": new}, headers=OP)
         assert r.status_code == 200, r.text
-        msgs = telemetry_until(ws, lambda m: m["type"] == "telemetry" and samples([m], "t")[-1] > 1.6)
+        # until the loop has told us it applied the gains, and then the arm has had time to move
+        applied = []
+
+        def moved(m):
+            if m["type"] == "event" and m["kind"] == "gains":
+                applied.append(m)
+            return bool(applied) and m["type"] == "telemetry" and samples([m], "t")[-1] > 1.6
+        msgs = telemetry_until(ws, moved)
         kinds = [m["kind"] for m in msgs if m["type"] == "event"]
         assert kinds[:2] == ["setpoint", "gains"]
         sp = samples(msgs, "setpoint")
@@ -92,7 +100,7 @@ def test_emulator_silent_ends_with_driver_timeout(client, channel):
     assert msgs[-1]["reason"] == "driver-timeout" and "no fresh data" in msgs[-1]["detail"]
     assert samples(msgs, "torque")[-1] == 0.0
     cycles = samples(msgs, "cycle")
-    assert 400 <= cycles[-1] <= 405, "zero torque within 5 cycles of the last frame"
+    assert 400 <= cycles[-1] <= 400 + WATCHDOG_CYCLES + 2, "zero torque within the watchdog of the last frame"
     exp = client.get(f"/api/experiments/{eid}", headers=VI).json()
     assert exp["end_reason"] == "driver-timeout"
 
