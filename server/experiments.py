@@ -551,8 +551,9 @@ class ExperimentManager:
             new = await asyncio.to_thread(old.with_weights, weights)
         # the design guard (controllers.guard): stable for every hub the rig has been, and a tachometer gain
         # below 2·J_eff/h; a 422 in words otherwise (typed gains may force it, as the nominal check)
-        robust = await asyncio.to_thread(self._robust, exp, new, "gains" if gains is not None else "weights",
-                                         force and gains is not None)
+        # (forced gains skip it: the operator has overruled the checks, and a release to zero gains must not wait)
+        robust = [] if force and gains is not None else await asyncio.to_thread(
+            self._robust, exp, new, "gains" if gains is not None else "weights", False)
         out = jsonable(new.gains())
         if robust:
             out["robustness"] = jsonable(robust)

@@ -58,10 +58,13 @@ _FPS_CAP = b"""<script>(function () {
   var fps = Number(new URLSearchParams(location.search).get('maxFps'));
   if (!(fps > 0 && fps < 240)) return;
   var raf = window.requestAnimationFrame.bind(window), period = 1000 / fps;
-  var pending = new Map(), nextId = 1, armed = false, last = -1e9;
+  var pending = new Map(), nextId = 1, armed = false, due = -1e9;
   function pump(t) {
-    if (t - last < period - 2) { setTimeout(function () { raf(pump); }, Math.max(0, period - (t - last) - 8)); return; }
-    last = t; armed = false;
+    if (t < due - 2) { setTimeout(function () { raf(pump); }, Math.max(0, due - t - 8)); return; }
+    // the schedule advances by whole periods, so a slow display (a host frame landing past the due time)
+    // does not also slow the cap: the average stays at fps as long as the display draws faster than that
+    due = (t - due > period) ? t + period : due + period;
+    armed = false;
     var cbs = Array.from(pending.values()); pending.clear();
     for (var i = 0; i < cbs.length; i++) { try { cbs[i](t); } catch (e) { setTimeout(function () { throw e; }); } }
   }

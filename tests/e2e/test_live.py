@@ -60,9 +60,17 @@ def test_live_run_setpoint_gains_estop(server, page):
     page.fill("#sp-duration", "0.8")
     page.click("#sp-apply")
     page.wait_for_selector("#sp-error:empty", state="attached")
-    bent = wait_until(lambda: abs(server.view3d()["nodes"]["/arm/hub/beam"]["tip_drawn"][1]
-                                  - scene0["/arm/hub/beam"]["tip_drawn"][1]) > 0.01,
-                      timeout=10, every=0.02, what="the drawn beam to bend during the move")   # it rings on after
+    seen = []
+
+    def bend():
+        snap = server.view3d()
+        seen.append((snap["frames"], snap["nodes"]["/arm/hub/beam"]["tip_drawn"][1]))
+        return abs(seen[-1][1] - scene0["/arm/hub/beam"]["tip_drawn"][1]) > 0.01
+    try:
+        bent = wait_until(bend, timeout=10, every=0.02, what="the drawn beam to bend during the move")  # it rings on
+    except AssertionError as exc:
+        raise AssertionError(f"{exc}; (frames, tip y) seen: {seen[::max(1, len(seen) // 40)]}") from None
+
     assert bent
     dismiss_webgl_notice(page)
     shot(page, "live-moving", full_page=False)

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import math
+import time
 
 import pytest
 
@@ -110,6 +111,14 @@ def test_viser_page_and_relay_need_the_token(server):
         assert isinstance(first, bytes) and len(first) > 0
 
 
+def steady(pg, count, near: float, timeout: float = 60.0) -> list[float]:
+    """Frame rates of successive 2 s windows, until one reaches ``near`` or ``timeout`` s have passed."""
+    rates, t0 = [], time.monotonic()
+    while not rates or (rates[-1] < near and time.monotonic() - t0 < timeout):
+        rates.append(pg.evaluate(count))
+    return rates
+
+
 def test_the_frame_cap_limits_the_3d_views_animation_frames(server, page):
     """Software WebGL (as here): the dashboard asks viser's page for 10 frames a second; the page's
     injected cap delivers that many animation frames, and ``maxFps`` absent leaves the display rate."""
@@ -128,8 +137,9 @@ def test_the_frame_cap_limits_the_3d_views_animation_frames(server, page):
     try:
         capped.goto(server.url("/viser/?maxFps=10", OPERATOR))
         assert capped.evaluate("window.__armlabMaxFps") == 10
-        capped.wait_for_timeout(5000)        # viser's client takes the main thread for seconds as it starts
-        rates = [capped.evaluate(count) for _ in range(2)]
+        # viser's client takes the main thread for seconds as it starts (longer on a loaded machine): measure
+        # 2 s windows until one comes near the cap, up to a minute
+        rates = steady(capped, count, near=6)
         # the cap is an upper bound, which load only makes easier to meet
         assert all(r <= 11 for r in rates), rates
         capped.goto(server.url("/viser/", OPERATOR))
@@ -137,8 +147,7 @@ def test_the_frame_cap_limits_the_3d_views_animation_frames(server, page):
         # the display rate (a fact about the page, not about how fast a loaded machine draws)
         assert capped.evaluate("window.__armlabMaxFps === undefined")
         assert "[native code]" in capped.evaluate("String(window.requestAnimationFrame)")
-        capped.wait_for_timeout(5000)
-        free = max(capped.evaluate(count) for _ in range(2))
+        free = max(steady(capped, count, near=20))
         if free > 20:   # a machine that draws freely at > 20 fps must also give the capped page close to its 10
             assert max(rates) >= 6, (rates, free)
     finally:
