@@ -24,7 +24,9 @@ from analysis import discover
 from analysis.arm import ArmFamily, Nominal, TERMS
 from analysis.data import AnalysisInputError, Data, prepare
 from analysis.discover import Engine, error_reduction
-from analysis.residuals import channel_metrics, correlations, failure_windows, spectrum
+from analysis.residuals import channel_metrics, correlations, spectrum
+from analysis.verdict import CHANNEL_EXPLAINED, EXPLAINED_MARGIN, Verdict, judge, kstep_failures, prediction_within_noise
+from analysis.verdict import residual_summary
 from analysis.scara import ScaraFamily, torque_residual
 from analysis.signatures import SIGNATURES
 from analysis.signatures.base import window_torque
@@ -46,6 +48,21 @@ class AnalysisResult:
     elapsed_s: float
     context: object
     extra: dict = field(default_factory=dict)
+    _judgement: Verdict | None = field(default=None, repr=False)
+
+    @property
+    def judgement(self) -> Verdict:
+        """The one verdict on the record (``analysis.verdict``), computed once and read by every panel."""
+        if self._judgement is None:
+            disc = self.discovery
+            self._judgement = judge(self.family, disc.final, disc.noise_floor, disc.verdict, self.context,
+                                    self.extra.get("terms"))
+        return self._judgement
+
+    @property
+    def start(self) -> int:
+        """First sample judged: the end of the filter's start-up (``Verdict.startup``), for every model shown."""
+        return int(self.judgement.startup["index"])
 
     # ----------------------------------------------------------------- contract
     def _channels(self, ev) -> dict:
@@ -92,14 +109,12 @@ class AnalysisResult:
             "final": {"channels": self._channels(disc.final), "free_run": self._free_channels(disc.final),
                       "cost": round(disc.final.cost, 6)},
         }
-        explained = within_noise(disc)
+        v = self.judgement
         terms = self.extra.get("terms")
-        if explained and terms:
-            explained = False  # within the noise on average, yet a term of clear form is left: not explained
-        out["explained"] = explained
-        if not explained:
+        out["explained"] = v.explained
+        if not v.explained:
             out["unexplained"] = unexplained(self.data.outputs, disc, out["verdict"], terms,
-                                             self.extra.get("terms_searched", False))
+                                             self.extra.get("terms_searched", False), v)
         out["effects"] = [{"effect": f.sig.id, "params": _jsonable(f.params),
                            "uncertainty": _jsonable(_param_sigma(f, self.context))} for f in disc.verdict]
         out["ladder"] = [{"step": name, "cost": round(ev.cost, 6), "fit_percent": round(self._fit_percent(ev), 3)}
@@ -116,8 +131,10 @@ class AnalysisResult:
         }
         if isinstance(self.rig, FlexArmRig):
             out["model"]["nominal"] = fam.nominal.describe(self.rig.model.modes)
-        out["residuals"] = self.residuals(disc.final)["summary"]
-        out["failures"] = {"baseline": self.failures(base), "final": self.failures(disc.final)}
+        out["residuals"] = v.residuals
+        out["failures"] = {"baseline": self.failures(base), "final": v.failures,
+                           "free_run": v.free_run["failures"]}
+        out["judgement"] = v.to_json()
         if self.extra.get("span"):
             out["span"] = self.extra["span"]
         if "terms_error" in self.extra:
@@ -130,16 +147,19 @@ class AnalysisResult:
 
     # ----------------------------------------------------------------- for plots
     def residuals(self, ev) -> dict:
+        """Correlations of the innovations after the start-up; ``summary`` judged as the verdict judges."""
         fam, d = self.family, self.data
-        s = slice(fam.burn, None)
-        return correlations(ev.innov[s], d.U[s], d.outputs, d.inputs)
+        s = slice(self.start, None)
+        out = correlations(ev.innov[s] / d.scale, d.U[s], d.outputs, d.inputs)
+        out["summary"] = (self.judgement.residuals if ev is self.discovery.final
+                          else residual_summary(fam, ev, self.start))
+        return out
 
     def failures(self, ev) -> list[dict]:
-        fam, d = self.family, self.data
-        s = slice(fam.burn, None)
-        err = (d.Y[s] - ev.pred[s]) / d.scale
-        band = d.sigma / d.scale
-        return failure_windows(d.t[s], err, np.maximum(band, 1e-3), d.outputs, fam.horizon * d.h, d.h)
+        """k-step failure windows of the model ``ev``, judged as the verdict judges (``analysis.verdict``)."""
+        if ev is self.discovery.final:
+            return self.judgement.failures
+        return kstep_failures(self.family, ev, self.start)
 
     def series(self, ev=None, max_points: int = 4000) -> dict:
         """Decimated curves for the dashboard: measured, model (k-step), free run, residual spectra."""
@@ -154,43 +174,71 @@ class AnalysisResult:
             "measured": {c: d.Y[sl, j].tolist() for j, c in enumerate(d.outputs)},
             "baseline": {c: base.pred[sl, j].tolist() for j, c in enumerate(d.outputs)},
             "model": {c: ev.pred[sl, j].tolist() for j, c in enumerate(d.outputs)},
-            "spectrum": spectrum(d.Y[fam.burn:] - ev.pred[fam.burn:], d.h, d.outputs),
+            "spectrum": spectrum(d.Y[self.start:] - ev.pred[self.start:], d.h, d.outputs),
             "correlations": self.residuals(ev),
         }
 
 
-EXPLAINED_MARGIN = discover.NOISE_MARGIN * 1.5  # the whole error: at most this × the noise floor …
-CHANNEL_EXPLAINED = discover.CHANNEL_MARGIN     # … and no channel above this × its own floor
-
-
 def within_noise(disc: discover.Discovery) -> bool:
-    """Does the model with the verdict predict the record within its noise (spec §3.1 ``explained``)?
-
-    On average (the mean cost at most ``EXPLAINED_MARGIN`` × the noise floor) and in
-    every channel (none above ``CHANNEL_EXPLAINED`` × its floor, the floor of a
-    channel being at least its error scale): a strain channel left far off
-    while θ and θ̇ are fine is not "explained".
-    """
-    floor = float(np.mean(disc.noise_floor))
-    per = np.maximum(np.broadcast_to(np.asarray(disc.noise_floor, float), disc.final.cost_channels.shape), 1.0)
-    return bool(disc.final.cost <= EXPLAINED_MARGIN * floor
-                and np.all(disc.final.cost_channels <= CHANNEL_EXPLAINED * per))
+    """Does the model with the verdict predict the record (k-step) within its noise? (spec §3.1, one part
+    of ``analysis.verdict``'s judgement: on average and in every channel.)"""
+    return prediction_within_noise(disc.final, disc.noise_floor)[0]
 
 
 def unexplained(outputs, disc: discover.Discovery, verdict: list[str], terms: list[dict] | None,
-                searched: bool) -> dict:
-    """The §3.1 object: what the final model leaves, where, and the terms the data supports."""
+                searched: bool, judgement: Verdict) -> dict:
+    """The §3.1 object: what the final model leaves, where, and the terms the data supports.
+
+    ``reasons`` (added to §3.1): which parts of the one judgement failed (``analysis.verdict``):
+    ``prediction``, ``failure_windows``, ``free_run``, ``residual_pattern``, ``residual_input``, ``terms``.
+    """
     floor = float(np.mean(disc.noise_floor))
     per = np.maximum(np.broadcast_to(np.asarray(disc.noise_floor, float), disc.final.cost_channels.shape), 1.0)
     ratio = disc.final.cost_channels / per
     order = np.argsort(-ratio)
-    chans = [outputs[j] for j in order if ratio[j] > CHANNEL_EXPLAINED] or [outputs[int(order[0])]]
+    v = judgement
+    fr = v.free_run
+    chans = [outputs[j] for j in order if ratio[j] > CHANNEL_EXPLAINED]
+    for w in v.failures:
+        chans += [c for c in w["channels"] if c not in chans]
+    free_bad = sorted({c for w in fr["failures"] for c in w["channels"]}, key=lambda c: -fr["channels"][c])
+    chans += [c for c in free_bad if c not in chans]
+    for c, sm in v.residuals.items():
+        if (not sm["white"] or not sm["independent_of_input"]) and c not in chans:
+            chans.append(c)
+    chans = chans or [outputs[int(order[0])]]
     base = disc.baseline.cost
     remaining = float(min(1.0, np.sqrt(max(disc.final.cost, 0.0) / base))) if base > 0 else 1.0
     model = f"The model with {', '.join(verdict)}" if verdict else "The nominal model"
-    text = (f"{model} still misses: its prediction error is {np.sqrt(disc.final.cost / floor):.1f}× what noise "
-            f"explains ({100 * remaining:.0f} % of the nominal model's error is left, worst in "
-            f"{', '.join(chans)}), and no further effect of the library removes a significant part of it.")
+    if "prediction" in v.reasons:
+        text = (f"{model} still misses: its prediction error is {np.sqrt(disc.final.cost / floor):.1f}× what noise "
+                f"explains ({100 * remaining:.0f} % of the nominal model's error is left, worst in "
+                f"{', '.join(chans)}), and no further effect of the library removes a significant part of it.")
+    else:
+        text = (f"{model} predicts {v.prediction['horizon_s']:g} s ahead within the noise on average, "
+                "but not everywhere:")
+        parts = []
+        if v.failures:
+            w = v.failures[0]
+            parts.append(f"the prediction leaves the noise band in {len(v.failures)} window"
+                         f"{'s' if len(v.failures) > 1 else ''} (worst {w['t0']:.2f}–{w['t1']:.2f} s, "
+                         f"{w['peak_ratio']:.0f}× the noise)")
+        if "free_run" in v.reasons:
+            w = fr["failures"][0]
+            worst = free_bad[0] if free_bad else w["channels"][0]
+            parts.append(f"its free run (simulated from {v.startup['to_s']:.2f} s on the measured input, its "
+                         f"initial state and fitted parameters re-estimated) parts from the record by "
+                         f"{fr['channels'][worst]:.1f}× the noise in {worst} on average and {w['peak_ratio']:.0f}× "
+                         f"at worst ({w['t0']:.2f}–{w['t1']:.2f} s): a slow effect the short prediction hides")
+        pat = [c for c, sm in v.residuals.items() if not sm["white"]]
+        if pat:
+            parts.append(f"the residual of {', '.join(pat)} has a pattern in time larger than half the noise")
+        dep = [c for c, sm in v.residuals.items() if not sm["independent_of_input"]]
+        if dep:
+            parts.append(f"the residual of {', '.join(dep)} follows the input")
+        if "terms" in v.reasons and not parts:
+            parts.append("a term of clear form is left")
+        text += " " + "; ".join(parts) + "."
     if verdict:
         text += (f" {', '.join(verdict)} {'removes' if len(verdict) == 1 else 'remove'} part of the error but the "
                  "residual left is structured, so the record is not called explained.")
@@ -205,7 +253,8 @@ def unexplained(outputs, disc: discover.Discovery, verdict: list[str], terms: li
         text += (" No candidate term of the dictionary (powers and |θ̇|θ̇ of the rate, springs, Stribeck, cogging "
                  "harmonics, a torque gain, sensor gains) is significant: look at the failure windows and the "
                  "residual spectrum, or check the rig file (armlab identify).")
-    return {"text": text, "remaining": round(remaining, 4), "channels": chans, "terms": terms}
+    return {"text": text, "remaining": round(remaining, 4), "channels": chans, "terms": terms,
+            "reasons": list(v.reasons)}
 
 
 def _jsonable(v):

@@ -219,3 +219,37 @@ class ArmFamily:
         out = np.array(ev.pred, copy=True)
         arm_free_run(plant.params, ev.states[self.burn].copy(), U, self.burn, out)
         return out
+
+    def filter_time_constant(self, ev: Evaluation) -> float | None:
+        """τ = −h/ln ρ of the filter's slowest error pole ρ of x̃⁺ = (I − K C) A x̃ (s), None if ρ ≥ 1."""
+        plant = self.plant(ev.truth)
+        lin = self._linear(plant)
+        A, _, C, _ = arm_linear_system(lin)
+        K = np.delete(self.gain(plant), int(lin.params.ip[ak.I_U]), axis=0)
+        rho = float(np.max(np.abs(np.linalg.eigvals((np.eye(A.shape[0]) - K @ C) @ A))))
+        return float(-self.data.h / np.log(rho)) if 0.0 < rho < 1.0 else None
+
+    # ----------------------------------------------------------------- free run from a chosen state
+    def initial_free_state(self, ev: Evaluation, start: int) -> np.ndarray:
+        """The filtered state at sample ``start``: where the verdict's free run begins."""
+        return np.array(ev.states[start], copy=True)
+
+    def free_state_slots(self, ev: Evaluation) -> list[int]:
+        """Indices of the state the free run's initial condition may be corrected in (not the held command)."""
+        plant = self.plant(ev.truth)
+        iu = int(plant.params.ip[ak.I_U])
+        return [i for i in range(plant.n_aug) if i != iu]
+
+    @staticmethod
+    def state_step(i: int) -> float:
+        """Finite-difference step of state component ``i`` (rad, rad/s, modal m: all small)."""
+        return 1e-6
+
+    def simulate_from(self, effects: list[Effect], x0: np.ndarray, start: int) -> np.ndarray:
+        """(n, n_y) open-loop outputs from ``x0`` at sample ``start`` with these effects (rows before: 0)."""
+        truth = self.truth(list(effects))
+        plant = self.plant(truth)
+        out = np.zeros_like(self.Y)
+        arm_free_run(plant.params, np.asarray(x0, float), self._inputs(truth), start, out)
+        return out
+

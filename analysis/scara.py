@@ -72,12 +72,35 @@ class ScaraFamily:
         return regression(self, ids)
 
     def free_run(self, ev: Evaluation) -> np.ndarray:
-        params = sk.pack_params(self.rig, payload=ev.truth.payload, viscous=ev.truth.viscous,
-                                coulomb=ev.truth.coulomb)
-        X = sk.simulate(params, self.Y0[self.burn].copy(), self._inputs(ev.truth)[self.burn:], self.data.h, self.nsub)
         out = np.array(ev.pred, copy=True)
-        out[self.burn:] = X[:-1]
+        out[self.burn:] = self._simulate(ev.truth, self.Y0[self.burn], self.burn)[self.burn:]
         return out
+
+    def _simulate(self, truth: ScaraTruth, x0: np.ndarray, start: int) -> np.ndarray:
+        params = sk.pack_params(self.rig, payload=truth.payload, viscous=truth.viscous, coulomb=truth.coulomb)
+        X = sk.simulate(params, np.array(x0, float), self._inputs(truth)[start:], self.data.h, self.nsub)
+        out = np.zeros_like(self.Y)
+        out[start:] = X[:-1]
+        return out
+
+    @staticmethod
+    def filter_time_constant(ev: Evaluation) -> None:
+        """No filter: every window starts from the measured state."""
+        return None
+
+    # the verdict's free run (analysis.verdict.free_run_check): the state is measured
+    def initial_free_state(self, ev: Evaluation, start: int) -> np.ndarray:
+        return self.Y0[start].copy()
+
+    def free_state_slots(self, ev: Evaluation) -> list[int]:
+        return list(range(self.Y.shape[1]))
+
+    @staticmethod
+    def state_step(i: int) -> float:
+        return 1e-6
+
+    def simulate_from(self, effects: list[Effect], x0: np.ndarray, start: int) -> np.ndarray:
+        return self._simulate(self.truth(list(effects)), x0, start)
 
 
 def _regressors(family: ScaraFamily) -> dict[str, np.ndarray]:

@@ -115,7 +115,8 @@ def job_series(job_id: str, request: Request, _: Viewer, points: int = 3000) -> 
     with _session_404():
         res = jobs.result_for(job.session_id)
     out = res.series(max_points=max(200, min(points, 20000)))
-    out["failures"] = {"baseline": res.failures(res.discovery.baseline), "final": res.failures(res.discovery.final)}
+    out["failures"] = {"baseline": res.failures(res.discovery.baseline), "final": res.failures(res.discovery.final),
+                       "free_run": res.judgement.free_run["failures"]}
     out["ladder"] = job.result.get("ladder", []) if job.result else []
     return json_response(out)
 

@@ -1,0 +1,277 @@
+"""One verdict over a record: explained or not, where the model fails, what its residuals show.
+
+Every panel of the analysis (``to_json``, the CLI, the dashboard's switches) reads
+this one judgement, so they cannot contradict each other. All of it uses one
+noise model, the analysis's error scale s_c of each channel c (``Data.scale``:
+the channel's noise σ_c, or 0.1 % of its spread where the noise is smaller —
+errors below that are irrelevant), and one start, the end of the filter's
+start-up transient.
+
+* **Start-up** (:func:`startup`). The k-step windows start from the Kalman
+  filter's state, and the filter is deliberately slow (it must not hide model
+  errors): it needs a few of its own time constants to forget the
+  least-squares initial state. The slowest pole ρ of the filter's error
+  dynamics x̃⁺ = (I − K C) A x̃ gives τ = −h/ln ρ; nothing before
+  ``burn + SETTLE_TAUS`` τ (at most ``SETTLE_MAX_S``, at most a quarter of the
+  record) is judged, and the JSON says so.
+* **Prediction** (k-step, MATLAB ``compare(data, sys, k)``): the mean cost
+  within ``EXPLAINED_MARGIN`` × the noise floor and no channel above
+  ``CHANNEL_EXPLAINED`` × its floor (spec §3.1, unchanged), and no *failure
+  window*: the moving RMS of (y − ŷ)/s over the horizon above ``FAIL_RATIO``
+  (``analysis.residuals``) after the start-up.
+* **Free run** (:func:`free_run_check`): the model simulated open loop from the
+  end of the start-up, driven by the measured input. A hub that is a free
+  double integrator drifts from any error in the initial state, and a fitted
+  parameter drifts it within its uncertainty; neither is a missing effect. So,
+  as MATLAB's ``compare(data, sys, Inf)`` estimates the initial condition, the
+  free-run error is taken after a linearised least-squares correction of the
+  initial state (free) and of each fitted parameter of the verdict (bounded to
+  ± ``PARAM_SIGMAS`` of its standard deviation from the k-step fit). What is
+  left, judged with the same failure windows, is what the model's structure
+  cannot follow: a slow effect (viscous friction on a heavy arm) that a 0.2 s
+  prediction hides shows here.
+* **Residuals** (:func:`residual_summary`): MATLAB ``resid``'s band tests on the
+  one-step innovations (autocorrelation, cross-correlation with the input) say
+  whether a pattern is *detectable*; the verdict asks whether it *matters* on
+  the same scale as the rest. A channel is ``white`` unless more than 5 % of its
+  autocorrelations leave the 99 % band **and** the part of the innovation a
+  linear predictor (AR(``AR_ORDER``)) forecasts has an RMS above
+  ``PATTERN_MARGIN`` × s_c; ``independent_of_input`` likewise, with the part a
+  FIR of the past input (lags 1…``FIR_LAGS``) explains. A steady-state filter
+  tuned with a fictitious torque disturbance is not optimal for the record, so
+  even the exact model's innovations are slightly coloured — by a few % of the
+  noise, far below what any effect of the library leaves.
+
+``explained`` is the conjunction: prediction, no failure window, free run,
+and every channel white and independent of the input.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import lsq_linear
+
+from analysis.residuals import correlations, failure_windows
+from plant.effects import Effect
+
+EXPLAINED_MARGIN = 1.6 * 1.5   # the whole k-step error: at most this × the noise floor … (discover.NOISE_MARGIN × 1.5)
+CHANNEL_EXPLAINED = 3.0        # … and no channel above this × its own floor (discover.CHANNEL_MARGIN)
+BAND_FRACTION = 0.05           # resid's rule: at most 5 % of the correlations outside the 99 % band
+PATTERN_MARGIN = 0.5           # a detectable pattern matters when its RMS exceeds half the noise scale
+AR_ORDER = 20
+FIR_LAGS = 50
+SETTLE_TAUS = 3.0
+SETTLE_MAX_S = 1.5
+PARAM_SIGMAS = 3.0
+
+
+# --------------------------------------------------------------------------- start-up
+def startup(family, ev) -> dict:
+    """The start-up transient excluded from the judgement: {"from_s", "to_s", "index", "reason"}.
+
+    Arm: the filter's slowest error pole (module docstring). SCARA: windows
+    start from the measured state, so only the burn-in.
+    """
+    d = family.data
+    burn = family.burn
+    tau_s = family.filter_time_constant(ev)
+    settle = burn
+    if tau_s is not None:
+        settle = burn + int(round(min(SETTLE_TAUS * tau_s, SETTLE_MAX_S) / d.h))
+    settle = int(min(settle, max(burn, d.n // 4)))
+    if tau_s is None:
+        reason = (f"the first {burn * d.h:g} s start the model from the measured state and are not judged")
+    else:
+        reason = (f"the Kalman filter forgets its least-squares start with time constant {tau_s:.3g} s (its "
+                  f"slowest error pole); the first {settle * d.h:.3g} s (burn-in {burn * d.h:g} s + "
+                  f"{SETTLE_TAUS:g} τ, at most {SETTLE_MAX_S:g} s) are its start-up, not the model's error, "
+                  "and are not judged")
+    return {"from_s": float(d.t[0]), "to_s": float(d.t[min(settle, d.n - 1)]), "index": settle,
+            "time_constant_s": None if tau_s is None else round(float(tau_s), 4), "reason": reason}
+
+
+# --------------------------------------------------------------------------- k-step windows
+def kstep_failures(family, ev, start: int) -> list[dict]:
+    """Failure windows of the k-step prediction after ``start``, on the noise scale."""
+    d = family.data
+    s = slice(start, None)
+    err = (d.Y[s] - ev.pred[s]) / d.scale
+    return failure_windows(d.t[s], err, np.ones(len(d.outputs)), d.outputs, family.horizon * d.h, d.h)
+
+
+# --------------------------------------------------------------------------- residuals
+def _ar_pattern(e: np.ndarray, p: int = AR_ORDER) -> float:
+    """RMS of the part of ``e`` an AR(p) least-squares one-step predictor forecasts."""
+    n = e.size
+    if n <= 4 * p:
+        return 0.0
+    x = e - e.mean()
+    X = np.column_stack([x[p - k - 1:n - k - 1] for k in range(p)])
+    y = x[p:]
+    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
+    return float(np.sqrt(np.mean((X @ coef) ** 2)))
+
+
+def _fir_pattern(E: np.ndarray, u: np.ndarray, lags: int = FIR_LAGS) -> np.ndarray:
+    """RMS per column of E of the part a FIR of the past inputs u (n, n_u), lags 1…``lags``, explains.
+
+    Lag 0 is left out: in closed loop the command of sample k is computed from the
+    measurement of sample k, so it carries that sample's noise (feedback, not a model error).
+    """
+    n = E.shape[0]
+    if n <= 4 * lags:
+        return np.zeros(E.shape[1])
+    uc = u - u.mean(axis=0)
+    cols = [uc[lags - k:n - k, i] for i in range(u.shape[1]) for k in range(1, lags + 1)]
+    X = np.column_stack(cols)
+    Y = E[lags:] - E[lags:].mean(axis=0)
+    coef, *_ = np.linalg.lstsq(X, Y, rcond=None)
+    return np.sqrt(np.mean((X @ coef) ** 2, axis=0))
+
+
+def residual_summary(family, ev, start: int) -> dict:
+    """Per channel: the band tests of ``resid`` and the verdict's ``white``/``independent_of_input``.
+
+    Keys per channel: ``autocorr_outside_band``, ``crosscorr_outside_band`` (as
+    ``analysis.residuals.correlations``), ``pattern_ratio`` and ``input_ratio``
+    (RMS of the AR-predictable and the input-explained part of the innovation,
+    over the noise scale), ``white``, ``independent_of_input`` (module docstring).
+    """
+    d = family.data
+    s = slice(start, None)
+    e = ev.innov[s] / d.scale
+    corr = correlations(e, d.U[s], d.outputs, d.inputs)["summary"]
+    fir = _fir_pattern(e, d.U[s])
+    out = {}
+    for j, c in enumerate(d.outputs):
+        sm = dict(corr[c])
+        pat = _ar_pattern(e[:, j])
+        sm["pattern_ratio"] = round(pat, 4)
+        sm["input_ratio"] = round(float(fir[j]), 4)
+        sm["white"] = bool(sm["autocorr_outside_band"] <= BAND_FRACTION or pat <= PATTERN_MARGIN)
+        sm["independent_of_input"] = bool(sm["crosscorr_outside_band"] <= BAND_FRACTION
+                                          or fir[j] <= PATTERN_MARGIN)
+        out[c] = sm
+    return out
+
+
+# --------------------------------------------------------------------------- free run
+def free_run_check(family, ev, fits, ctx, start: int) -> dict:
+    """The free-run error after the initial state and the fitted parameters are re-estimated on it.
+
+    Returns {"channels": {c: RMS ratio to s_c}, "peak_ratio", "failures": windows,
+    "uncorrected": {c: RMS ratio before the correction}, "within_noise": bool,
+    "parameters": {effect: shift in σ}}. ``fits``: the verdict's ``discover.Fit`` s.
+    """
+    d = family.data
+    s = slice(start, None)
+    x0 = np.asarray(family.initial_free_state(ev, start), float)
+    effects = [f.effect for f in fits]
+
+    def run(effs, x):
+        return (family.simulate_from(effs, x, start)[s] - d.Y[s]) / d.scale
+
+    r0 = run(effects, x0)
+    cols, bounds_lo, bounds_hi, names = [], [], [], []
+    for i in family.free_state_slots(ev):
+        hstep = family.state_step(i)
+        x = x0.copy()
+        x[i] += hstep
+        cols.append(((run(effects, x) - r0) / hstep).ravel())
+        bounds_lo.append(-np.inf)
+        bounds_hi.append(np.inf)
+        names.append(None)
+    for k, f in enumerate(fits):
+        if f.vector_sigma is None or not f.sig.smooth:
+            continue
+        lo, hi = f.sig.bounds(ctx)
+        for j, sj in enumerate(np.asarray(f.vector_sigma, float)):
+            if not np.isfinite(sj) or sj <= 0:
+                continue
+            v = np.asarray(f.vector, float).copy()
+            step = sj if v[j] + sj <= hi[j] else -sj
+            v[j] += step
+            effs = list(effects)
+            effs[k] = Effect(f.sig.id, f.sig.to_params(v, ctx))
+            cols.append(((run(effs, x0) - r0) / (step / sj)).ravel())  # per σ
+            bounds_lo.append(-PARAM_SIGMAS)
+            bounds_hi.append(PARAM_SIGMAS)
+            names.append(f.sig.id)
+    r = r0
+    shifts: dict = {}
+    if cols:
+        J = np.column_stack(cols)
+        norm = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
+        lo = np.array(bounds_lo) * norm
+        hi = np.array(bounds_hi) * norm
+        sol = lsq_linear(J / norm, -r0.ravel(), bounds=(lo, hi), method="bvls" if J.shape[1] < 40 else "trf")
+        delta = sol.x / norm
+        lin = r0.ravel() + J @ delta
+        r = lin.reshape(r0.shape)
+        for nm, dv in zip(names, delta):
+            if nm is not None:
+                shifts.setdefault(nm, []).append(round(float(dv), 3))
+    ratio = np.sqrt(np.mean(r * r, axis=0))
+    fails = failure_windows(d.t[s], r, np.ones(len(d.outputs)), d.outputs, family.horizon * d.h, d.h)
+    return {"channels": {c: round(float(v), 4) for c, v in zip(d.outputs, ratio)},
+            "uncorrected": {c: round(float(v), 4) for c, v in zip(d.outputs, np.sqrt(np.mean(r0 * r0, axis=0)))},
+            "peak_ratio": round(max([w["peak_ratio"] for w in fails], default=float(np.max(ratio))), 3),
+            "failures": fails, "within_noise": not fails, "parameters": shifts}
+
+
+# --------------------------------------------------------------------------- the verdict
+@dataclass(frozen=True)
+class Verdict:
+    """The one judgement of a record (module docstring); ``to_json`` is the JSON's ``judgement``."""
+
+    explained: bool
+    reasons: tuple[str, ...]
+    startup: dict
+    prediction: dict
+    failures: list[dict]
+    free_run: dict
+    residuals: dict
+    extra: dict = field(default_factory=dict)
+
+    def to_json(self) -> dict:
+        return {"explained": self.explained, "reasons": list(self.reasons),
+                "startup": {k: v for k, v in self.startup.items() if k != "index"},
+                "prediction": self.prediction, "free_run": self.free_run}
+
+
+def prediction_within_noise(ev, noise_floor) -> tuple[bool, dict]:
+    """The spec §3.1 test of the k-step cost (mean and per channel), with the ratios it uses."""
+    floor = float(np.mean(noise_floor))
+    per = np.maximum(np.broadcast_to(np.asarray(noise_floor, float), ev.cost_channels.shape), 1.0)
+    ok = bool(ev.cost <= EXPLAINED_MARGIN * floor and np.all(ev.cost_channels <= CHANNEL_EXPLAINED * per))
+    return ok, {"cost_ratio": round(float(ev.cost / floor), 4) if floor > 0 else None,
+                "channel_ratio": [round(float(v), 4) for v in ev.cost_channels / per]}
+
+
+def judge(family, ev, noise_floor, fits=(), ctx=None, terms=None) -> Verdict:
+    """Judge the model ``ev`` (the model with the verdict's ``fits``) on its record (module docstring)."""
+    d = family.data
+    st = startup(family, ev)
+    i0 = st["index"]
+    ok_pred, pred = prediction_within_noise(ev, noise_floor)
+    pred["channel_ratio"] = dict(zip(d.outputs, pred["channel_ratio"]))
+    pred["horizon_s"] = round(family.horizon * d.h, 6)
+    fails = kstep_failures(family, ev, i0)
+    res = residual_summary(family, ev, i0)
+    fr = free_run_check(family, ev, list(fits), ctx, i0)
+    reasons = []
+    if not ok_pred:
+        reasons.append("prediction")
+    if fails:
+        reasons.append("failure_windows")
+    if not fr["within_noise"]:
+        reasons.append("free_run")
+    if not all(v["white"] for v in res.values()):
+        reasons.append("residual_pattern")
+    if not all(v["independent_of_input"] for v in res.values()):
+        reasons.append("residual_input")
+    if terms:
+        reasons.append("terms")
+    return Verdict(not reasons, tuple(reasons), st, pred, fails, fr, res)
