@@ -59,6 +59,10 @@ class AnalysisResult:
                                     self.extra.get("terms"))
         return self._judgement
 
+    def judgement_of(self, ev, fits=()) -> Verdict:
+        """The same judgement of another model of this record (``fits``: its effects' ``discover.Fit`` s)."""
+        return judge(self.family, ev, self.discovery.noise_floor, list(fits), self.context)
+
     @property
     def start(self) -> int:
         """First sample judged: the end of the filter's start-up (``Verdict.startup``), for every model shown."""
@@ -80,22 +84,48 @@ class AnalysisResult:
         return float(np.mean([v["fit_percent"] for v in ch.values()]))
 
     def _candidate(self, f: discover.Fit, base_ev) -> dict:
+        """One ranked candidate. An effect of the verdict reports the joint fit's values (``params``,
+        ``uncertainty``, and the explanation quotes them); its value fitted alone is kept beside them
+        (``solo_params``, ``solo_uncertainty``) when it differs. ``error_reduction`` stays the
+        effect's alone (the ranking of spec §3)."""
         disc = self.discovery
-        sig = f.sig
-        edef = get_effect(sig.id, self.rig.kind)
-        sigma = _param_sigma(f, self.context)
         er = error_reduction(base_ev.cost, f.cost)
-        info = {"params": f.params, "sigma": sigma, "vector": f.vector, "vector_sigma": f.vector_sigma,
-                "cost_before": base_ev.cost, "cost_after": f.cost, "error_reduction": er,
-                "fit_before": self._fit_percent(base_ev), "fit_after": self._fit_percent(f.evaluation)}
+        joint = next((g for g in disc.verdict if g.sig.id == f.sig.id), None)
+        shown, after = f, f.evaluation
+        if joint is not None:
+            shown, after = joint, self._alone(joint)
+        sig = shown.sig
+        edef = get_effect(sig.id, self.rig.kind)
+        sigma = _param_sigma(shown, self.context)
+        info = {"params": shown.params, "sigma": sigma, "vector": shown.vector, "vector_sigma": shown.vector_sigma,
+                "cost_before": base_ev.cost, "cost_after": after.cost,
+                "error_reduction": error_reduction(base_ev.cost, after.cost),
+                "fit_before": self._fit_percent(base_ev), "fit_after": self._fit_percent(after)}
         try:
             text = sig.explain(info, sig.evidence(self.context), self.context)
         except Exception as exc:  # an explanation must never sink the analysis
             text = f"{edef.physics}. (Explanation unavailable: {exc}.)"
-        return {"effect": sig.id, "params": _jsonable(f.params), "uncertainty": _jsonable(sigma),
-                "error_reduction": round(er, 4), "significant": bool(disc.significant_alone.get(sig.id, False)),
-                "cost": round(f.cost, 6), "fitted": "full" if f.full else "one Gauss–Newton step",
-                "physics": edef.physics, "explanation": text}
+        out = {"effect": sig.id, "params": _jsonable(shown.params), "uncertainty": _jsonable(sigma),
+               "error_reduction": round(er, 4), "significant": bool(disc.significant_alone.get(sig.id, False)),
+               "cost": round(f.cost, 6), "fitted": "full" if f.full else "one Gauss–Newton step",
+               "physics": edef.physics, "explanation": text}
+        if joint is not None:
+            out["params_from"] = "joint fit of the verdict"
+            out["joint_error_reduction"] = round(info["error_reduction"], 4)
+            if _jsonable(f.params) != out["params"]:
+                out["solo_params"] = _jsonable(f.params)
+                out["solo_uncertainty"] = _jsonable(_param_sigma(f, self.context))
+        else:
+            out["params_from"] = "fitted alone"
+        return out
+
+    def _alone(self, fit: discover.Fit):
+        """The nominal model with only this effect, at its (joint) value: what the explanation quotes."""
+        cache = self.extra.setdefault("_alone", {})
+        key = discover._key([fit.effect])
+        if key not in cache:
+            cache[key] = self.family.evaluate([fit.effect])
+        return cache[key]
 
     def to_json(self) -> dict:
         disc = self.discovery

@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from analysis.residuals import correlations, failure_windows
+from analysis.residuals import FAIL_RATIO, correlations, failure_windows
 from plant.effects import Effect
 
 EXPLAINED_MARGIN = 1.6 * 1.5   # the whole k-step error: at most this × the noise floor … (discover.NOISE_MARGIN × 1.5)
@@ -63,6 +63,8 @@ PATTERN_MARGIN = 0.5           # a detectable pattern matters when its RMS excee
 AR_ORDER = 20
 FIR_LAGS = 50
 SETTLE_TAUS = 3.0
+__all__ = ["FAIL_RATIO", "Verdict", "judge", "kstep_failures", "residual_summary", "free_run_check",
+           "startup", "prediction_within_noise"]
 SETTLE_MAX_S = 1.5
 PARAM_SIGMAS = 3.0
 

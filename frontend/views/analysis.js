@@ -186,7 +186,7 @@ class AnalysisPage {
     resetBtn.addEventListener('click', () => this.setChoice([]));
     const cands = h('section', { class: 'panel', 'aria-labelledby': 'cand-h' },
       h('h2', { id: 'cand-h' }, 'Suspects, most likely first'),
-      h('p', { class: 'help' }, 'Each effect was fitted to this record on its own. Switch one on to add it to the model: the curves, the residuals, the fit and the ladder follow.'),
+      h('p', { class: 'help' }, 'Each effect was fitted to this record on its own; the effects found carry their joint fit (the verdict’s model), their value alone beside it. Switch one on to add it to the model: the curves, the residuals, the fit and the ladder follow.'),
       h('div', { class: 'row' }, applyBtn, resetBtn), this.switchErr,
       this.candList,
       other.length ? h('details', { class: 'other-candidates' },

@@ -1,0 +1,118 @@
+"""One verdict (issue 16): the JSON's panels never contradict each other.
+
+Records from the project's simulator (``plant.simulate``): nothing hidden (closed and open
+loop, the SCARA), a library effect, and a slow effect on a long, heavy-tipped arm that the
+0.2 s prediction hides (hub viscous friction 0.02 N m s/rad under open-loop torque steps).
+The contract (``assert_one_verdict``) is checked on every one of them.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from analysis.api import analyze
+from analysis.verdict import FAIL_RATIO
+from plant.excitation import excitation
+from plant.rig import load_rig, with_values
+from plant.scara.dynamics import scara_params
+from plant.simulate import simulate
+
+ARM = load_rig("flexarm-default")
+SCARA = load_rig("chula2-default")
+HEAVY = with_values(ARM, {"arm.length": 2.0, "tip.mass": 2.0})
+PEAK = ARM.motor.peak_torque
+
+
+def bang(k, t, y):
+    ref = 0.8 * np.sign(np.sin(2 * np.pi * 0.25 * t))
+    return float(np.clip(4.0 * (ref - y[0]) - 0.6 * y[1], -PEAK, PEAK))
+
+
+def scara_track(k, t, y):
+    ref = np.array([0.6 * np.sin(2 * np.pi * 0.2 * t), 0.5 * np.sin(2 * np.pi * 0.31 * t + 1),
+                    0.25 + 0.1 * np.sin(2 * np.pi * 0.25 * t)])
+    u = np.array([400.0, 150.0, 2000.0]) * (ref - y[:3]) - np.array([60.0, 20.0, 200.0]) * y[3:]
+    u[2] += scara_params(SCARA).m3 * SCARA.gravity
+    return np.clip(u, [-300, -100, -500], [300, 100, 500])
+
+
+CASES = {
+    "clean-closed-loop": lambda: (ARM, simulate(ARM, bang, 8.0, seed=51)),
+    "clean-open-prbs": lambda: (ARM, simulate(ARM, excitation(ARM, "prbs", 8.0, seed=52), 8.0, seed=52)),
+    "coulomb": lambda: (ARM, simulate(ARM, bang, 6.0, ["hub_coulomb_friction:torque=0.05"], seed=7)),
+    "slow-viscous-heavy-arm": lambda: (HEAVY, simulate(HEAVY, excitation(HEAVY, "step", 8.0, seed=3), 8.0,
+                                                       ["hub_viscous_friction:coefficient=0.02"], seed=3)),
+    "scara-clean": lambda: (SCARA, simulate(SCARA, scara_track, 8.0, seed=53)),
+}
+_CACHE: dict = {}
+
+
+def result(case):
+    if case not in _CACHE:
+        rig, rec = CASES[case]()
+        res = analyze(rig, rec)
+        _CACHE[case] = (res, res.to_json())
+    return _CACHE[case]
+
+
+def assert_one_verdict(out: dict) -> None:
+    """The contract of issue 16 on one analysis JSON."""
+    j = out["judgement"]
+    res = out["residuals"]
+    clean = (not out["failures"]["final"] and not out["failures"]["free_run"]
+             and all(v["white"] and v["independent_of_input"] for v in res.values()))
+    assert out["explained"] is j["explained"]
+    assert out["explained"] == (clean and not j["reasons"]), j
+    if out["explained"]:
+        assert "unexplained" not in out and j["free_run"]["within_noise"]
+    else:
+        u = out["unexplained"]
+        assert u["text"] and u["channels"] and u["reasons"] == j["reasons"]
+    # the failure windows start after the stated start-up
+    assert j["startup"]["reason"]
+    for w in out["failures"]["final"] + out["failures"]["free_run"]:
+        assert w["t0"] >= j["startup"]["to_s"] - 1e-9 and w["peak_ratio"] > FAIL_RATIO
+    # the verdict's effects are the joint fit's, and every panel quotes the joint numbers
+    joint = {e["effect"]: e["params"] for e in out["effects"]}
+    assert set(out["verdict"]) <= set(joint) and list(joint) == out["verdict"]
+    for c in out["candidates"]:
+        if c["effect"] in joint:
+            assert c["params"] == joint[c["effect"]] and c["params_from"] == "joint fit of the verdict"
+        else:
+            assert "solo_params" not in c
+
+
+@pytest.mark.parametrize("case", [c for c in CASES if c != "scara-clean"]
+                         + [pytest.param("scara-clean", marks=pytest.mark.slow)])
+def test_every_panel_tells_the_same_verdict(case):
+    assert_one_verdict(result(case)[1])
+
+
+@pytest.mark.parametrize("case", ["clean-closed-loop", "clean-open-prbs"])
+def test_nothing_hidden_is_explained_with_no_false_effect(case):
+    """The simulator's own record: explained, nothing in the verdict, no window flagged (the filter's
+    start-up included), every residual white and independent of the input, the free run within the noise."""
+    out = result(case)[1]
+    assert out["verdict"] == [] and out["explained"] is True
+    assert out["failures"]["final"] == [] and out["failures"]["free_run"] == []
+    assert all(v["white"] and v["independent_of_input"] for v in out["residuals"].values())
+    fr = out["judgement"]["free_run"]
+    assert max(fr["channels"].values()) < 1.5
+
+
+def test_a_slow_effect_the_short_prediction_hides_is_never_nothing_missing():
+    """Hub viscous friction 0.02 N m s/rad on a 2 m arm with a 2 kg tip, open-loop torque steps: over 0.2 s
+    the friction barely changes the rate (b/J ≈ 0.003 /s), so the k-step prediction is within its noise even
+    without it; the free run parts by many times the noise. Viscous friction is found, or the record is
+    declared unexplained because of the free run — never an explained record without it."""
+    res, out = result("slow-viscous-heavy-arm")
+    found = "hub_viscous_friction" in out["verdict"]
+    assert found or (out["explained"] is False and "free_run" in out["unexplained"]["reasons"])
+    if not found:
+        fr = out["judgement"]["free_run"]
+        assert fr["peak_ratio"] > FAIL_RATIO and fr["failures"]
+    # the nominal model's free run, uncorrected, is far outside the noise: what the issue saw
+    nominal = res.judgement_of(res.discovery.baseline)
+    assert max(nominal.free_run["uncorrected"].values()) > 5.0
+    assert not nominal.free_run["within_noise"]
