@@ -2,14 +2,19 @@
 
 The server and ``armlab analyze`` call this. The result's ``to_json()`` is the
 contract's JSON object (``rig``, ``baseline``, ``candidates``, ``verdict``,
-``final``) plus documented extra keys (``model``, ``effects``, ``ladder``,
-``residuals``, ``failures``, ``evaluations``, ``elapsed_s``); ``series()`` gives
-the curves the dashboard plots (measured, model, residuals, spectra).
+``final``, ``explained``/``unexplained``) plus documented extra keys (``model``,
+``effects``, ``ladder``, ``residuals``, ``failures``, ``judgement``,
+``evaluations``, ``elapsed_s``); ``series()`` gives the curves the dashboard
+plots (measured, model, residuals, spectra). ``explained``, ``unexplained``,
+``residuals`` and ``failures`` all come from one judgement,
+``AnalysisResult.judgement`` (``analysis.verdict``), computed once.
 
 Error metric. "Baseline" and "final" fit per channel are those of the
 k-step-ahead prediction (k = ``horizon_s``), MATLAB ``compare(data, sys, k)``:
 a free run of a hub that is a double integrator drifts without bound for any
-model error, so its fit says little; it is reported too (``free_run``).
+model error, so its fit says little; it is reported too (``free_run``), and the
+verdict judges it after re-estimating the initial state and the fitted
+parameters on it (``analysis.verdict.free_run_check``).
 """
 
 from __future__ import annotations
