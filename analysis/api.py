@@ -28,7 +28,7 @@ import numpy as np
 from analysis import discover
 from analysis.arm import ArmFamily, Nominal, TERMS
 from analysis.data import AnalysisInputError, Data, prepare
-from analysis.discover import Engine, error_reduction
+from analysis.discover import LAST_RESORT, Engine, error_reduction
 from analysis.residuals import channel_metrics, correlations, spectrum
 from analysis.verdict import CHANNEL_EXPLAINED, EXPLAINED_MARGIN, Verdict, judge, kstep_failures, prediction_within_noise
 from analysis.verdict import residual_summary
@@ -60,8 +60,9 @@ class AnalysisResult:
         """The one verdict on the record (``analysis.verdict``), computed once and read by every panel."""
         if self._judgement is None:
             disc = self.discovery
+            suspects = [sg for sg in SIGNATURES.values() if sg.id not in LAST_RESORT]
             self._judgement = judge(self.family, disc.final, disc.noise_floor, disc.verdict, self.context,
-                                    self.extra.get("terms"))
+                                    self.extra.get("terms"), suspects)
         return self._judgement
 
     def judgement_of(self, ev, fits=()) -> Verdict:
@@ -265,6 +266,11 @@ def unexplained(outputs, disc: discover.Discovery, verdict: list[str], terms: li
                          f"initial state and fitted parameters re-estimated) parts from the record by "
                          f"{fr['channels'][worst]:.1f}× the noise in {worst} on average and {w['peak_ratio']:.0f}× "
                          f"at worst ({w['t0']:.2f}–{w['t1']:.2f} s): a slow effect the short prediction hides")
+            if fr.get("suspects"):
+                sp = fr["suspects"][0]
+                vals = ", ".join(f"{k} {x:.3g}" for k, x in sp["params"].items())
+                parts.append(f"the free run points to {sp['effect']} ({vals}, estimated from the free run; with it "
+                             f"the free run stays within {sp['free_run_ratio']:.1f}× the noise): switch it on to check")
         pat = [c for c, sm in v.residuals.items() if not sm["white"]]
         if pat:
             parts.append(f"the residual of {', '.join(pat)} has a pattern in time larger than half the noise")

@@ -234,9 +234,9 @@ class ArmFamily:
         """The filtered state at sample ``start``: where the verdict's free run begins."""
         return np.array(ev.states[start], copy=True)
 
-    def free_state_slots(self, ev: Evaluation) -> list[int]:
+    def free_state_slots_for(self, effects: list[Effect]) -> list[int]:
         """Indices of the state the free run's initial condition may be corrected in (not the held command)."""
-        plant = self.plant(ev.truth)
+        plant = self.plant(self.truth(list(effects)))
         iu = int(plant.params.ip[ak.I_U])
         return [i for i in range(plant.n_aug) if i != iu]
 

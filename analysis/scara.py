@@ -92,7 +92,7 @@ class ScaraFamily:
     def initial_free_state(self, ev: Evaluation, start: int) -> np.ndarray:
         return self.Y0[start].copy()
 
-    def free_state_slots(self, ev: Evaluation) -> list[int]:
+    def free_state_slots_for(self, effects: list[Effect]) -> list[int]:
         return list(range(self.Y.shape[1]))
 
     @staticmethod

@@ -160,67 +160,103 @@ def residual_summary(family, ev, start: int) -> dict:
 
 
 # --------------------------------------------------------------------------- free run
-def free_run_check(family, ev, fits, ctx, start: int) -> dict:
+def _free_run_columns(family, effects, fits, ctx, x0, start, run, r0):
+    """Sensitivity columns of the normalised free-run error: initial state (free), fitted parameters (per σ)."""
+    cols, lo, hi, names = [], [], [], []
+    for i in family.free_state_slots_for(effects):
+        hstep = family.state_step(i)
+        x = x0.copy()
+        x[i] += hstep
+        cols.append(((run(effects, x) - r0) / hstep).ravel())
+        lo.append(-np.inf)
+        hi.append(np.inf)
+        names.append(None)
+    for k, f in enumerate(fits):
+        if f.vector_sigma is None or not f.sig.smooth:
+            continue
+        _, vhi = f.sig.bounds(ctx)
+        for j, sj in enumerate(np.asarray(f.vector_sigma, float)):
+            if not np.isfinite(sj) or sj <= 0:
+                continue
+            v = np.asarray(f.vector, float).copy()
+            step = sj if v[j] + sj <= vhi[j] else -sj
+            v[j] += step
+            effs = list(effects)
+            effs[k] = Effect(f.sig.id, f.sig.to_params(v, ctx))
+            cols.append(((run(effs, x0) - r0) / (step / sj)).ravel())  # per σ
+            lo.append(-PARAM_SIGMAS)
+            hi.append(PARAM_SIGMAS)
+            names.append(f.sig.id)
+    return cols, lo, hi, names
+
+
+def _solve(r0, cols, lo, hi):
+    """Bounded linear least squares: the corrected error and the coefficients."""
+    if not cols:
+        return r0, np.zeros(0)
+    J = np.column_stack(cols)
+    norm = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
+    sol = lsq_linear(J / norm, -r0.ravel(), bounds=(np.array(lo) * norm, np.array(hi) * norm),
+                     method="bvls" if J.shape[1] < 40 else "trf")
+    delta = sol.x / norm
+    return (r0.ravel() + J @ delta).reshape(r0.shape), delta
+
+
+def free_run_check(family, ev, fits, ctx, start: int, suspects=()) -> dict:
     """The free-run error after the initial state and the fitted parameters are re-estimated on it.
 
     Returns {"channels": {c: RMS ratio to s_c}, "peak_ratio", "failures": windows,
     "uncorrected": {c: RMS ratio before the correction}, "within_noise": bool,
-    "parameters": {effect: shift in σ}}. ``fits``: the verdict's ``discover.Fit`` s.
+    "parameters": {effect: shift in σ}, "suspects": [...]}. ``fits``: the verdict's
+    ``discover.Fit`` s. ``suspects``: signatures tried, when the free run fails, one at a
+    time as one more column of the correction (linearised at the signature's probe and
+    bounded by its bounds); those that bring the free run within the noise are listed,
+    best first, with the value the free run asks for.
     """
     d = family.data
     s = slice(start, None)
     x0 = np.asarray(family.initial_free_state(ev, start), float)
     effects = [f.effect for f in fits]
+    width = family.horizon * d.h
 
     def run(effs, x):
         return (family.simulate_from(effs, x, start)[s] - d.Y[s]) / d.scale
 
     r0 = run(effects, x0)
-    cols, bounds_lo, bounds_hi, names = [], [], [], []
-    for i in family.free_state_slots(ev):
-        hstep = family.state_step(i)
-        x = x0.copy()
-        x[i] += hstep
-        cols.append(((run(effects, x) - r0) / hstep).ravel())
-        bounds_lo.append(-np.inf)
-        bounds_hi.append(np.inf)
-        names.append(None)
-    for k, f in enumerate(fits):
-        if f.vector_sigma is None or not f.sig.smooth:
-            continue
-        lo, hi = f.sig.bounds(ctx)
-        for j, sj in enumerate(np.asarray(f.vector_sigma, float)):
-            if not np.isfinite(sj) or sj <= 0:
-                continue
-            v = np.asarray(f.vector, float).copy()
-            step = sj if v[j] + sj <= hi[j] else -sj
-            v[j] += step
-            effs = list(effects)
-            effs[k] = Effect(f.sig.id, f.sig.to_params(v, ctx))
-            cols.append(((run(effs, x0) - r0) / (step / sj)).ravel())  # per σ
-            bounds_lo.append(-PARAM_SIGMAS)
-            bounds_hi.append(PARAM_SIGMAS)
-            names.append(f.sig.id)
-    r = r0
+    cols, lo, hi, names = _free_run_columns(family, effects, fits, ctx, x0, start, run, r0)
+    r, delta = _solve(r0, cols, lo, hi)
     shifts: dict = {}
-    if cols:
-        J = np.column_stack(cols)
-        norm = np.maximum(np.linalg.norm(J, axis=0), 1e-300)
-        lo = np.array(bounds_lo) * norm
-        hi = np.array(bounds_hi) * norm
-        sol = lsq_linear(J / norm, -r0.ravel(), bounds=(lo, hi), method="bvls" if J.shape[1] < 40 else "trf")
-        delta = sol.x / norm
-        lin = r0.ravel() + J @ delta
-        r = lin.reshape(r0.shape)
-        for nm, dv in zip(names, delta):
-            if nm is not None:
-                shifts.setdefault(nm, []).append(round(float(dv), 3))
+    for nm, dv in zip(names, delta):
+        if nm is not None:
+            shifts.setdefault(nm, []).append(round(float(dv), 3))
     ratio = np.sqrt(np.mean(r * r, axis=0))
-    fails = failure_windows(d.t[s], r, np.ones(len(d.outputs)), d.outputs, family.horizon * d.h, d.h)
+    fails = failure_windows(d.t[s], r, np.ones(len(d.outputs)), d.outputs, width, d.h)
+    found = []
+    if fails:
+        have = {f.sig.id for f in fits}
+        for sig in suspects:
+            if sig.id in have or not sig.smooth or family.kind not in sig.kinds:
+                continue
+            probe = np.asarray(sig.probe(ctx), float)
+            slo, shi = sig.bounds(ctx)
+            if probe.size != 1 or probe[0] == 0:
+                continue
+            trial = [*effects, Effect(sig.id, sig.to_params(probe, ctx))]
+            if family.free_state_slots_for(trial) != family.free_state_slots_for(effects):
+                continue  # the effect adds states (a lag, a mode): not one column of this correction
+            col = (run(trial, x0) - r0).ravel()
+            b = sorted([float(slo[0] / probe[0]), float(shi[0] / probe[0])])
+            rs, ds = _solve(r0, [*cols, col], [*lo, b[0]], [*hi, b[1]])
+            fw = failure_windows(d.t[s], rs, np.ones(len(d.outputs)), d.outputs, width, d.h)
+            if not fw:
+                value = sig.to_params(probe * ds[-1], ctx)
+                found.append({"effect": sig.id, "params": {k: float(v) for k, v in value.items()},
+                              "free_run_ratio": round(float(np.max(np.sqrt(np.mean(rs * rs, axis=0)))), 4)})
+        found.sort(key=lambda x: x["free_run_ratio"])
     return {"channels": {c: round(float(v), 4) for c, v in zip(d.outputs, ratio)},
             "uncorrected": {c: round(float(v), 4) for c, v in zip(d.outputs, np.sqrt(np.mean(r0 * r0, axis=0)))},
             "peak_ratio": round(max([w["peak_ratio"] for w in fails], default=float(np.max(ratio))), 3),
-            "failures": fails, "within_noise": not fails, "parameters": shifts}
+            "failures": fails, "within_noise": not fails, "parameters": shifts, "suspects": found}
 
 
 # --------------------------------------------------------------------------- the verdict
@@ -252,8 +288,11 @@ def prediction_within_noise(ev, noise_floor) -> tuple[bool, dict]:
                 "channel_ratio": [round(float(v), 4) for v in ev.cost_channels / per]}
 
 
-def judge(family, ev, noise_floor, fits=(), ctx=None, terms=None) -> Verdict:
-    """Judge the model ``ev`` (the model with the verdict's ``fits``) on its record (module docstring)."""
+def judge(family, ev, noise_floor, fits=(), ctx=None, terms=None, suspects=()) -> Verdict:
+    """Judge the model ``ev`` (the model with the verdict's ``fits``) on its record (module docstring).
+
+    ``suspects``: signatures the free run may point to when it fails (:func:`free_run_check`).
+    """
     d = family.data
     st = startup(family, ev)
     i0 = st["index"]
@@ -262,7 +301,7 @@ def judge(family, ev, noise_floor, fits=(), ctx=None, terms=None) -> Verdict:
     pred["horizon_s"] = round(family.horizon * d.h, 6)
     fails = kstep_failures(family, ev, i0)
     res = residual_summary(family, ev, i0)
-    fr = free_run_check(family, ev, list(fits), ctx, i0)
+    fr = free_run_check(family, ev, list(fits), ctx, i0, suspects)
     reasons = []
     if not ok_pred:
         reasons.append("prediction")

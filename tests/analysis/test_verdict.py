@@ -112,6 +112,10 @@ def test_a_slow_effect_the_short_prediction_hides_is_never_nothing_missing():
     if not found:
         fr = out["judgement"]["free_run"]
         assert fr["peak_ratio"] > FAIL_RATIO and fr["failures"]
+        # and the free run points to the friction, at its value
+        assert fr["suspects"][0]["effect"] == "hub_viscous_friction"
+        assert fr["suspects"][0]["params"]["coefficient"] == pytest.approx(0.02, rel=0.25)
+        assert "hub_viscous_friction" in out["unexplained"]["text"]
     # the nominal model's free run, uncorrected, is far outside the noise: what the issue saw
     nominal = res.judgement_of(res.discovery.baseline)
     assert max(nominal.free_run["uncorrected"].values()) > 5.0
