@@ -173,6 +173,8 @@ class AnalysisResult:
         out["judgement"] = v.to_json()
         if self.extra.get("span"):
             out["span"] = self.extra["span"]
+        if self.extra.get("free_run_lead"):
+            out["judgement"]["free_run_lead"] = _jsonable(self.extra["free_run_lead"])
         if "terms_error" in self.extra:
             out["terms_error"] = self.extra["terms_error"]
         if "terms_s" in self.extra:
@@ -460,6 +462,7 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
                 engine = Engine(family, progress, workers=workers)
                 disc = discover.run(family, engine, windows, signatures=sigs)
         ctx = discover.make_context(family, disc.baseline, windows)
+        disc, extra["free_run_lead"] = _follow_the_free_run(family, engine, disc, ctx, sigs, progress)
         if terms and isinstance(rig, FlexArmRig) and not within_noise(disc):
             from analysis.terms import search
             progress(0.95, "searching the form of the missing term")
@@ -477,6 +480,37 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     if span:
         extra["span"] = span
     return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx, extra)
+
+
+LEAD_COST_RATIO = 1.1  # the k-step error may grow by this much at most when a free-run lead is adopted
+
+
+def _follow_the_free_run(family, engine: Engine, disc: discover.Discovery, ctx, sigs: dict,
+                         progress: Progress) -> tuple[discover.Discovery, dict | None]:
+    """When the free run fails and points to a library effect (``free_run.suspects``), adopt it.
+
+    A slow effect (viscous friction on a heavy arm) hardly changes a 0.2 s prediction, so the
+    k-step search may miss it or take a stand-in; the free run sees it. The lead is fitted with
+    the verdict on the k-step error and the stand-in dropped by the backward check
+    (``discover.adopt``); the new model is kept only if its free run is then within the noise and
+    its k-step error at most ``LEAD_COST_RATIO`` × the old. Either way the lead is reported.
+    """
+    suspects = [sg for sg in sigs.values() if sg.id not in LAST_RESORT]
+    v = judge(family, disc.final, disc.noise_floor, disc.verdict, ctx, None, suspects)
+    leads = v.free_run.get("suspects") or []
+    if v.free_run["within_noise"] or not leads:
+        return disc, None
+    lead = leads[0]
+    sig = sigs[lead["effect"]]
+    progress(0.94, f"the free run points to {sig.id}; fitting it with the verdict")
+    vector = np.array(lead["vector"], float)
+    new = discover.adopt(engine, disc, sig, vector, ctx)
+    v2 = judge(family, new.final, new.noise_floor, new.verdict, ctx, None, suspects)
+    ok = bool(v2.free_run["within_noise"] and new.final.cost <= LEAD_COST_RATIO * disc.final.cost
+              and sig.id in [f.sig.id for f in new.verdict])
+    note = {**lead, "adopted": ok, "verdict_before": [f.sig.id for f in disc.verdict],
+            "free_run_peak_before": v.free_run["peak_ratio"], "free_run_peak_after": v2.free_run["peak_ratio"]}
+    return (new if ok else disc), note
 
 
 def _plugin_defs(rig: Rig, sigs: dict):

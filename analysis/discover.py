@@ -412,6 +412,33 @@ def run(family, engine: Engine, windows_fn=None, signatures: dict[str, Signature
     return Discovery(base_ev, first, alone, selected, ladder, final, noise_floor, engine.evaluations)
 
 
+def adopt(engine: Engine, disc: Discovery, sig: Signature, vector: np.ndarray, ctx: Context) -> Discovery:
+    """The discovery with one more effect, started at ``vector`` (a lead from elsewhere: the free run).
+
+    The effect is fitted with the verdict's effects on the k-step error (jointly, or alone by
+    ``refine``), then the backward check drops whatever it makes redundant (a stand-in the
+    forward search took for it) — never the lead itself, which the k-step error cannot judge —
+    and the ladder is rebuilt, as at the end of :func:`run`.
+    """
+    start = _clip(sig, np.asarray(vector, float), ctx)
+    ev = engine.evaluate([*[f.effect for f in disc.verdict], Effect(sig.id, sig.to_params(start, ctx))])
+    lead = finalize(Fit(sig, start, ev.cost, ev.cost_halves, ev), ctx)
+    if disc.verdict:
+        selected = _joint_refit(engine, [*disc.verdict, lead], ctx)
+    else:
+        selected = [finalize(refine(engine, [], lead, ctx, disc.baseline.residual), ctx)]
+    selected = _backward(engine, selected, ctx, disc.noise_floor, keep=sig.id)
+    selected = [f for f in selected if f.sig.id not in LAST_RESORT] + [f for f in selected if f.sig.id in LAST_RESORT]
+    final = engine.evaluate([f.effect for f in selected], full=True)
+    ladder = [("nominal", disc.baseline)]
+    acc: list[Effect] = []
+    for f in selected:
+        acc.append(f.effect)
+        ladder.append((f.sig.id, engine.evaluate(list(acc), full=True)))
+    return Discovery(disc.baseline, disc.candidates, disc.significant_alone, selected, ladder, final,
+                     disc.noise_floor, engine.evaluations)
+
+
 NEGLIGIBLE = 0.02   # of a clearly visible magnitude (each signature's probe)
 
 
@@ -567,18 +594,21 @@ def _refit(engine, rest: list[Fit], ctx) -> list[Fit]:
     return [finalize(refine(engine, [], _refit_start(engine, [], rest[0]), ctx, None), ctx)]
 
 
-def _backward(engine, selected: list[Fit], ctx, noise_floor) -> list[Fit]:
+def _backward(engine, selected: list[Fit], ctx, noise_floor, keep: str | None = None) -> list[Fit]:
     """Drop any selected effect the others, refitted without it, make redundant.
 
     Forward selection can take an effect that mimics a later one (a dead band
     with its stiff mesh looks like a compliant drive): once the later one is in,
-    the first may no longer be needed.
+    the first may no longer be needed. ``keep``: an effect never dropped (a lead
+    the k-step error cannot judge: :func:`adopt`).
     """
     changed = True
     while changed and len(selected) > 1:
         changed = False
         full = engine.evaluate([f.effect for f in selected])
         for i, f in enumerate(selected):
+            if f.sig.id == keep:
+                continue
             rest = [g for j, g in enumerate(selected) if j != i]
             rest = _refit(engine, rest, ctx)
             without = engine.evaluate([g.effect for g in rest])

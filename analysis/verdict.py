@@ -251,6 +251,7 @@ def free_run_check(family, ev, fits, ctx, start: int, suspects=()) -> dict:
             if not fw:
                 value = sig.to_params(probe * ds[-1], ctx)
                 found.append({"effect": sig.id, "params": {k: float(v) for k, v in value.items()},
+                              "vector": [float(x) for x in probe * ds[-1]],
                               "free_run_ratio": round(float(np.max(np.sqrt(np.mean(rs * rs, axis=0)))), 4)})
         found.sort(key=lambda x: x["free_run_ratio"])
     return {"channels": {c: round(float(v), 4) for c, v in zip(d.outputs, ratio)},

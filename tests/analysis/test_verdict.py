@@ -103,19 +103,19 @@ def test_nothing_hidden_is_explained_with_no_false_effect(case):
 
 def test_a_slow_effect_the_short_prediction_hides_is_never_nothing_missing():
     """Hub viscous friction 0.02 N m s/rad on a 2 m arm with a 2 kg tip, open-loop torque steps: over 0.2 s
-    the friction barely changes the rate (b/J ≈ 0.003 /s), so the k-step prediction is within its noise even
-    without it; the free run parts by many times the noise. Viscous friction is found, or the record is
-    declared unexplained because of the free run — never an explained record without it."""
+    the friction barely changes the rate (b/J ≈ 0.003 /s), so the k-step search took an amplifier lag for it
+    and called the record explained; the free run of that model parts by 9× the noise. The free run points to
+    the friction, which is then fitted with the verdict and found, near its true value."""
     res, out = result("slow-viscous-heavy-arm")
+    lead = out["judgement"]["free_run_lead"]
+    assert lead["effect"] == "hub_viscous_friction" and lead["free_run_peak_before"] > FAIL_RATIO
+    assert lead["params"]["coefficient"] == pytest.approx(0.02, rel=0.25)
     found = "hub_viscous_friction" in out["verdict"]
     assert found or (out["explained"] is False and "free_run" in out["unexplained"]["reasons"])
-    if not found:
-        fr = out["judgement"]["free_run"]
-        assert fr["peak_ratio"] > FAIL_RATIO and fr["failures"]
-        # and the free run points to the friction, at its value
-        assert fr["suspects"][0]["effect"] == "hub_viscous_friction"
-        assert fr["suspects"][0]["params"]["coefficient"] == pytest.approx(0.02, rel=0.25)
-        assert "hub_viscous_friction" in out["unexplained"]["text"]
+    assert found and lead["adopted"] is True
+    b = next(e["params"]["coefficient"] for e in out["effects"] if e["effect"] == "hub_viscous_friction")
+    assert b == pytest.approx(0.02, rel=0.1)
+    assert out["judgement"]["free_run"]["within_noise"]
     # the nominal model's free run, uncorrected, is far outside the noise: what the issue saw
     nominal = res.judgement_of(res.discovery.baseline)
     assert max(nominal.free_run["uncorrected"].values()) > 5.0
