@@ -190,7 +190,7 @@ class AnalysisResult:
         s = slice(self.start, None)
         out = correlations(ev.innov[s] / d.scale, d.U[s], d.outputs, d.inputs)
         out["summary"] = (self.judgement.residuals if ev is self.discovery.final
-                          else residual_summary(fam, ev, self.start))
+                          else residual_summary(fam, ev, self.start, out["summary"]))
         return out
 
     def failures(self, ev) -> list[dict]:

@@ -111,9 +111,17 @@ def _ar_pattern(e: np.ndarray, p: int = AR_ORDER) -> float:
         return 0.0
     x = e - e.mean()
     X = np.column_stack([x[p - k - 1:n - k - 1] for k in range(p)])
-    y = x[p:]
-    coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-    return float(np.sqrt(np.mean((X @ coef) ** 2)))
+    return float(_explained_rms(X, x[p:, None])[0])
+
+
+def _explained_rms(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """RMS per column of Y of its least-squares projection on the columns of X (normal equations:
+    the toggle re-judges every model, and an SVD of a 20 s record's regressors costs ~0.1 s)."""
+    G = X.T @ X
+    G[np.diag_indices_from(G)] += 1e-12 * np.trace(G) / G.shape[0] + 1e-300
+    b = X.T @ Y
+    coef = np.linalg.solve(G, b)
+    return np.sqrt(np.maximum((coef * b).sum(axis=0), 0.0) / Y.shape[0])
 
 
 def _fir_pattern(E: np.ndarray, u: np.ndarray, lags: int = FIR_LAGS) -> np.ndarray:
@@ -127,13 +135,10 @@ def _fir_pattern(E: np.ndarray, u: np.ndarray, lags: int = FIR_LAGS) -> np.ndarr
         return np.zeros(E.shape[1])
     uc = u - u.mean(axis=0)
     cols = [uc[lags - k:n - k, i] for i in range(u.shape[1]) for k in range(1, lags + 1)]
-    X = np.column_stack(cols)
-    Y = E[lags:] - E[lags:].mean(axis=0)
-    coef, *_ = np.linalg.lstsq(X, Y, rcond=None)
-    return np.sqrt(np.mean((X @ coef) ** 2, axis=0))
+    return _explained_rms(np.column_stack(cols), E[lags:] - E[lags:].mean(axis=0))
 
 
-def residual_summary(family, ev, start: int) -> dict:
+def residual_summary(family, ev, start: int, corr: dict | None = None) -> dict:
     """Per channel: the band tests of ``resid`` and the verdict's ``white``/``independent_of_input``.
 
     Keys per channel: ``autocorr_outside_band``, ``crosscorr_outside_band`` (as
@@ -144,7 +149,8 @@ def residual_summary(family, ev, start: int) -> dict:
     d = family.data
     s = slice(start, None)
     e = ev.innov[s] / d.scale
-    corr = correlations(e, d.U[s], d.outputs, d.inputs)["summary"]
+    if corr is None:  # the band tests, unless the caller has them (``correlations(...)["summary"]``)
+        corr = correlations(e, d.U[s], d.outputs, d.inputs)["summary"]
     fir = _fir_pattern(e, d.U[s])
     out = {}
     for j, c in enumerate(d.outputs):
