@@ -72,6 +72,16 @@ def run_analyze(args: argparse.Namespace) -> int:
         if c["effect"] in out["verdict"]:
             print(f"\n{c['effect']}: {c['explanation']}")
     print("final fit %: " + ", ".join(f"{c} {v['fit_percent']:.1f}" for c, v in out["final"]["channels"].items()))
+    j = out["judgement"]
+    fr = j["free_run"]
+    print(f"free run from {j['startup']['to_s']:.2f} s (initial state and fitted parameters re-estimated), "
+          "RMS × the noise: " + ", ".join(f"{c} {v:.2f}" for c, v in fr["channels"].items())
+          + ("" if fr["within_noise"] else f"; leaves the noise band ({fr['peak_ratio']:.0f}× at worst)"))
+    lead = j.get("free_run_lead")
+    if lead:
+        print(f"the free run pointed to {lead['effect']} ({', '.join(f'{k} {v:.3g}' for k, v in lead['params'].items())}): "
+              + ("fitted with the verdict and kept" if lead["adopted"] else "not kept (see the text above)"))
+    print(f"judged from {j['startup']['to_s']:.2f} s: {j['startup']['reason']}")
     return 0
 
 

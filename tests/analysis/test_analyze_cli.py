@@ -60,6 +60,7 @@ def test_text_output(coulomb_csv, capsys):
     assert main(["analyze", "--rig", "flexarm-default", "--data", str(coulomb_csv)]) == 0
     out = capsys.readouterr().out
     assert "verdict: hub_coulomb_friction" in out and "Coulomb friction" in out
+    assert "free run from" in out and "judged from" in out
 
 
 def test_unexplained_records_say_so(coulomb_csv, capsys):
