@@ -31,7 +31,7 @@ from analysis.data import AnalysisInputError, Data, prepare
 from analysis.discover import LAST_RESORT, Engine, error_reduction
 from analysis.residuals import channel_metrics, correlations, spectrum
 from analysis.verdict import CHANNEL_EXPLAINED, EXPLAINED_MARGIN, Verdict, judge, kstep_failures, prediction_within_noise
-from analysis.verdict import residual_summary
+from analysis.verdict import residual_summary, startup
 from analysis.scara import ScaraFamily, torque_residual
 from analysis.signatures import SIGNATURES
 from analysis.signatures.base import window_torque
@@ -71,8 +71,15 @@ class AnalysisResult:
 
     @property
     def start(self) -> int:
-        """First sample judged: the end of the filter's start-up (``Verdict.startup``), for every model shown."""
-        return int(self.judgement.startup["index"])
+        """First sample judged: the end of the filter's start-up (``Verdict.startup``), for every model shown.
+
+        Taken from the judgement when it exists, else from the start-up alone (the switches of a
+        session shown without a search need the start, not the whole judgement)."""
+        if self._judgement is not None:
+            return int(self._judgement.startup["index"])
+        if "_startup" not in self.extra:
+            self.extra["_startup"] = startup(self.family, self.discovery.final)
+        return int(self.extra["_startup"]["index"])
 
     # ----------------------------------------------------------------- contract
     def _channels(self, ev) -> dict:

@@ -269,7 +269,9 @@ class ModelMonitor:
         msg = {
             "warming up": "Learning the sensor noise; the check starts after the first seconds.",
             "watching": "The nominal model explains the measurements: innovations look like sensor noise.",
-            "ended": "The run has ended; the model explained it within the noise.",
+            "ended": ("The run has ended; the nominal model's one-step errors stayed within the noise (a live "
+                      "check of short windows: the analysis of the run also judges its free run and residual "
+                      "patterns, and slow effects show only there)."),
         }.get(self.state)
         share = self.flagged / self.checked if self.checked else 0.0
         if self.state == "watching" and (self.was_flagged or share > 0.25):
