@@ -8,6 +8,9 @@ The contract (``assert_one_verdict``) is checked on every one of them.
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -18,6 +21,9 @@ from plant.rig import load_rig, with_values
 from plant.scara.dynamics import scara_params
 from plant.simulate import simulate
 
+sys.path.insert(0, str(Path(__file__).parent))
+from fe_arm import FEArm  # noqa: E402
+
 ARM = load_rig("flexarm-default")
 SCARA = load_rig("chula2-default")
 HEAVY = with_values(ARM, {"arm.length": 2.0, "tip.mass": 2.0})
@@ -27,6 +33,11 @@ PEAK = ARM.motor.peak_torque
 def bang(k, t, y):
     ref = 0.8 * np.sign(np.sin(2 * np.pi * 0.25 * t))
     return float(np.clip(4.0 * (ref - y[0]) - 0.6 * y[1], -PEAK, PEAK))
+
+
+def smooth(k, t, y):
+    ref = 0.6 * np.sin(2 * np.pi * 0.2 * t) + 0.3 * np.sin(2 * np.pi * 0.53 * t)
+    return float(np.clip(6.0 * (ref - y[0]) - 0.8 * y[1], -PEAK, PEAK))
 
 
 def scara_track(k, t, y):
@@ -44,7 +55,10 @@ CASES = {
     "slow-viscous-heavy-arm": lambda: (HEAVY, simulate(HEAVY, excitation(HEAVY, "step", 8.0, seed=3), 8.0,
                                                        ["hub_viscous_friction:coefficient=0.02"], seed=3)),
     "scara-clean": lambda: (SCARA, simulate(SCARA, scara_track, 8.0, seed=53)),
+    # a finer, independent beam: its truncated modes leave structured strain the library does not name
+    "finer-beam": lambda: (ARM, FEArm(ARM).simulate(smooth, 8.0, seed=54)),
 }
+SLOW = ("scara-clean", "finer-beam")
 _CACHE: dict = {}
 
 
@@ -83,8 +97,8 @@ def assert_one_verdict(out: dict) -> None:
             assert "solo_params" not in c
 
 
-@pytest.mark.parametrize("case", [c for c in CASES if c != "scara-clean"]
-                         + [pytest.param("scara-clean", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("case", [c for c in CASES if c not in SLOW]
+                         + [pytest.param(c, marks=pytest.mark.slow) for c in SLOW])
 def test_every_panel_tells_the_same_verdict(case):
     assert_one_verdict(result(case)[1])
 
