@@ -53,18 +53,19 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import lsq_linear
 
+from analysis.discover import CHANNEL_MARGIN, NOISE_MARGIN
 from analysis.residuals import FAIL_RATIO, correlations, failure_windows
 from plant.effects import Effect
 
-EXPLAINED_MARGIN = 1.6 * 1.5   # the whole k-step error: at most this × the noise floor … (discover.NOISE_MARGIN × 1.5)
-CHANNEL_EXPLAINED = 3.0        # … and no channel above this × its own floor (discover.CHANNEL_MARGIN)
+EXPLAINED_MARGIN = NOISE_MARGIN * 1.5  # the whole k-step error: at most this × the noise floor …
+CHANNEL_EXPLAINED = CHANNEL_MARGIN     # … and no channel above this × its own floor
 BAND_FRACTION = 0.05           # resid's rule: at most 5 % of the correlations outside the 99 % band
 PATTERN_MARGIN = 0.5           # a detectable pattern matters when its RMS exceeds half the noise scale
 AR_ORDER = 20
 FIR_LAGS = 50
 SETTLE_TAUS = 3.0
 __all__ = ["FAIL_RATIO", "Verdict", "judge", "kstep_failures", "residual_summary", "free_run_check",
-           "startup", "prediction_within_noise"]
+           "startup", "prediction_within_noise", "unexplained"]
 SETTLE_MAX_S = 1.5
 PARAM_SIGMAS = 3.0
 
@@ -323,3 +324,81 @@ def judge(family, ev, noise_floor, fits=(), ctx=None, terms=None, suspects=()) -
     if terms:
         reasons.append("terms")
     return Verdict(not reasons, tuple(reasons), st, pred, fails, fr, res)
+
+
+# --------------------------------------------------------------------------- in words (spec §3.1)
+def unexplained(outputs, disc, verdict: list[str], terms: list[dict] | None,
+                searched: bool, judgement: Verdict) -> dict:
+    """The §3.1 object: what the final model leaves, where, and the terms the data supports.
+
+    ``reasons`` (added to §3.1): which parts of the one judgement failed (``analysis.verdict``):
+    ``prediction``, ``failure_windows``, ``free_run``, ``residual_pattern``, ``residual_input``, ``terms``.
+    """
+    floor = float(np.mean(disc.noise_floor))
+    per = np.maximum(np.broadcast_to(np.asarray(disc.noise_floor, float), disc.final.cost_channels.shape), 1.0)
+    ratio = disc.final.cost_channels / per
+    order = np.argsort(-ratio)
+    v = judgement
+    fr = v.free_run
+    chans = [outputs[j] for j in order if ratio[j] > CHANNEL_EXPLAINED]
+    for w in v.failures:
+        chans += [c for c in w["channels"] if c not in chans]
+    free_bad = sorted({c for w in fr["failures"] for c in w["channels"]}, key=lambda c: -fr["channels"][c])
+    chans += [c for c in free_bad if c not in chans]
+    for c, sm in v.residuals.items():
+        if (not sm["white"] or not sm["independent_of_input"]) and c not in chans:
+            chans.append(c)
+    chans = chans or [outputs[int(order[0])]]
+    base = disc.baseline.cost
+    remaining = float(min(1.0, np.sqrt(max(disc.final.cost, 0.0) / base))) if base > 0 else 1.0
+    model = f"The model with {', '.join(verdict)}" if verdict else "The nominal model"
+    if "prediction" in v.reasons:
+        text = (f"{model} still misses: its prediction error is {np.sqrt(disc.final.cost / floor):.1f}× what noise "
+                f"explains ({100 * remaining:.0f} % of the nominal model's error is left, worst in "
+                f"{', '.join(chans)}), and no further effect of the library removes a significant part of it.")
+    else:
+        text = (f"{model} predicts {v.prediction['horizon_s']:g} s ahead within the noise on average, "
+                "but not everywhere:")
+        parts = []
+        if v.failures:
+            w = v.failures[0]
+            parts.append(f"the prediction leaves the noise band in {len(v.failures)} window"
+                         f"{'s' if len(v.failures) > 1 else ''} (worst {w['t0']:.2f}–{w['t1']:.2f} s, "
+                         f"{w['peak_ratio']:.0f}× the noise)")
+        if "free_run" in v.reasons:
+            w = fr["failures"][0]
+            worst = free_bad[0] if free_bad else w["channels"][0]
+            parts.append(f"its free run (simulated from {v.startup['to_s']:.2f} s on the measured input, its "
+                         f"initial state and fitted parameters re-estimated) parts from the record by "
+                         f"{fr['channels'][worst]:.1f}× the noise in {worst} on average and {w['peak_ratio']:.0f}× "
+                         f"at worst ({w['t0']:.2f}–{w['t1']:.2f} s): a slow effect the short prediction hides")
+            if fr.get("suspects"):
+                sp = fr["suspects"][0]
+                vals = ", ".join(f"{k} {x:.3g}" for k, x in sp["params"].items())
+                parts.append(f"the free run points to {sp['effect']} ({vals}, estimated from the free run; with it "
+                             f"the free run stays within {sp['free_run_ratio']:.1f}× the noise): switch it on to check")
+        pat = [c for c, sm in v.residuals.items() if not sm["white"]]
+        if pat:
+            parts.append(f"the residual of {', '.join(pat)} has a pattern in time larger than half the noise")
+        dep = [c for c, sm in v.residuals.items() if not sm["independent_of_input"]]
+        if dep:
+            parts.append(f"the residual of {', '.join(dep)} follows the input")
+        if "terms" in v.reasons and not parts:
+            parts.append("a term of clear form is left")
+        text += " " + "; ".join(parts) + "."
+    if verdict:
+        text += (f" {', '.join(verdict)} {'removes' if len(verdict) == 1 else 'remove'} part of the error but the "
+                 "residual left is structured, so the record is not called explained.")
+    terms = list(terms or [])
+    if terms:
+        t = terms[0]
+        text += (f" The data supports a term of the form {t['expression']} entering {t['enters']} "
+                 f"(coefficient {t['coefficient']:.3g}; {t['physics']}), which removes "
+                 f"{100 * t['error_reduction']:.0f} % of what is left: write it as a user effect "
+                 "(armlab analyze --effects FILE.toml) to fit and name it.")
+    elif searched:
+        text += (" No candidate term of the dictionary (powers and |θ̇|θ̇ of the rate, springs, Stribeck, cogging "
+                 "harmonics, a torque gain, sensor gains) is significant: look at the failure windows and the "
+                 "residual spectrum, or check the rig file (armlab identify).")
+    return {"text": text, "remaining": round(remaining, 4), "channels": chans, "terms": terms,
+            "reasons": list(v.reasons)}
