@@ -62,7 +62,8 @@ class AnalysisResult:
         """The one verdict on the record (``analysis.verdict``), computed once and read by every panel."""
         if self._judgement is None:
             disc = self.discovery
-            suspects = [sg for sg in SIGNATURES.values() if sg.id not in LAST_RESORT]
+            sigs = self.extra.get("_signatures") or SIGNATURES
+            suspects = [sg for sg in sigs.values() if sg.id not in LAST_RESORT]
             self._judgement = judge(self.family, disc.final, disc.noise_floor, disc.verdict, self.context,
                                     self.extra.get("terms"), suspects)
         return self._judgement
@@ -394,7 +395,7 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
                 engine = Engine(family, progress, workers=workers)
                 disc = discover.run(family, engine, windows, signatures=sigs)
         ctx = discover.make_context(family, disc.baseline, windows)
-        disc, extra["free_run_lead"] = _follow_the_free_run(family, engine, disc, ctx, sigs, progress)
+        disc, extra["free_run_lead"], judged = _follow_the_free_run(family, engine, disc, ctx, sigs, progress)
         if terms and isinstance(rig, FlexArmRig) and not within_noise(disc):
             from analysis.terms import search
             progress(0.95, "searching the form of the missing term")
@@ -411,14 +412,18 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     progress(1.0, "done")
     if span:
         extra["span"] = span
-    return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx, extra)
+    extra["_signatures"] = sigs
+    res = AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx, extra)
+    if not extra.get("terms"):  # the judgement made on the way is the final one (terms would add a reason)
+        res._judgement = judged
+    return res
 
 
 LEAD_COST_RATIO = 1.1  # the k-step error may grow by this much at most when a free-run lead is adopted
 
 
 def _follow_the_free_run(family, engine: Engine, disc: discover.Discovery, ctx, sigs: dict,
-                         progress: Progress) -> tuple[discover.Discovery, dict | None]:
+                         progress: Progress) -> tuple[discover.Discovery, dict | None, Verdict]:
     """When the free run fails and points to a library effect (``free_run.suspects``), adopt it.
 
     A slow effect (viscous friction on a heavy arm) hardly changes a 0.2 s prediction, so the
@@ -426,12 +431,13 @@ def _follow_the_free_run(family, engine: Engine, disc: discover.Discovery, ctx, 
     the verdict on the k-step error and the stand-in dropped by the backward check
     (``discover.adopt``); the new model is kept only if its free run is then within the noise and
     its k-step error at most ``LEAD_COST_RATIO`` × the old. Either way the lead is reported.
+    Returns the discovery, the lead (or None) and the judgement of the discovery returned.
     """
     suspects = [sg for sg in sigs.values() if sg.id not in LAST_RESORT]
     v = judge(family, disc.final, disc.noise_floor, disc.verdict, ctx, None, suspects)
     leads = v.free_run.get("suspects") or []
     if v.free_run["within_noise"] or not leads:
-        return disc, None
+        return disc, None, v
     lead = leads[0]
     sig = sigs[lead["effect"]]
     progress(0.94, f"the free run points to {sig.id}; fitting it with the verdict")
@@ -442,7 +448,7 @@ def _follow_the_free_run(family, engine: Engine, disc: discover.Discovery, ctx, 
               and sig.id in [f.sig.id for f in new.verdict])
     note = {**lead, "adopted": ok, "verdict_before": [f.sig.id for f in disc.verdict],
             "free_run_peak_before": v.free_run["peak_ratio"], "free_run_peak_after": v2.free_run["peak_ratio"]}
-    return (new if ok else disc), note
+    return (new, note, v2) if ok else (disc, note, v)
 
 
 def _plugin_defs(rig: Rig, sigs: dict):
