@@ -43,7 +43,10 @@ start-up transient.
   noise, far below what any effect of the library leaves.
 
 ``explained`` is the conjunction: prediction, no failure window, free run,
-and every channel white and independent of the input.
+and every channel white and independent of the input. When the free run
+fails, the library's smooth one-parameter effects are tried on it
+(``free_run.suspects``); ``analysis.api`` follows the best one
+(``discover.adopt``). :func:`unexplained` puts the judgement in words (spec §3.1).
 """
 
 from __future__ import annotations
