@@ -198,7 +198,7 @@ class AnalysisResult:
         """Correlations of the innovations after the start-up; ``summary`` judged as the verdict judges."""
         fam, d = self.family, self.data
         s = slice(self.start, None)
-        out = correlations(ev.innov[s] / d.scale, d.U[s], d.outputs, d.inputs)
+        out = correlations(fam.whiteness_residual(ev, self.start) / d.scale, d.U[s], d.outputs, d.inputs)
         out["summary"] = (self.judgement.residuals if ev is self.discovery.final
                           else residual_summary(fam, ev, self.start, out["summary"]))
         return out

@@ -220,6 +220,10 @@ class ArmFamily:
         arm_free_run(plant.params, ev.states[self.burn].copy(), U, self.burn, out)
         return out
 
+    def whiteness_residual(self, ev: Evaluation, start: int) -> np.ndarray:
+        """(m, n_y) what the residual tests judge: the filter's one-step innovations from ``start``."""
+        return ev.innov[start:]
+
     def filter_time_constant(self, ev: Evaluation) -> float | None:
         """τ = −h/ln ρ of the filter's slowest error pole ρ of x̃⁺ = (I − K C) A x̃ (s), None if ρ ≥ 1."""
         plant = self.plant(ev.truth)

@@ -83,6 +83,26 @@ class ScaraFamily:
         out[start:] = X[:-1]
         return out
 
+    def whiteness_residual(self, ev: Evaluation, start: int) -> np.ndarray:
+        """(m, n_y) what the residual tests judge: the k-step error with each window's offset and slope removed.
+
+        No filter gives the SCARA one-step innovations: every window starts from the measured
+        (rate-smoothed) state, and that start's noise propagates over the window as an offset
+        and a slope (δx₀ + t δẋ₀) even for the exact model — a pattern of the start, not of the
+        model. A missing force bends the error within the window (t² in position), and stays.
+        """
+        e = self.Y[start:] - ev.pred[start:]
+        s = np.arange(start, self.Y.shape[0])
+        window = np.where(s < self.burn, -1, (s - self.burn) // self.horizon)
+        out = np.empty_like(e)
+        for w in np.unique(window):
+            m = window == w
+            k = np.arange(int(m.sum()), dtype=float)
+            X = np.column_stack([np.ones_like(k), k]) if k.size > 2 else np.ones((k.size, 1))
+            coef, *_ = np.linalg.lstsq(X, e[m], rcond=None)
+            out[m] = e[m] - X @ coef
+        return out
+
     @staticmethod
     def filter_time_constant(ev: Evaluation) -> None:
         """No filter: every window starts from the measured state."""

@@ -31,7 +31,9 @@ start-up transient.
   cannot follow: a slow effect (viscous friction on a heavy arm) that a 0.2 s
   prediction hides shows here.
 * **Residuals** (:func:`residual_summary`): MATLAB ``resid``'s band tests on the
-  one-step innovations (autocorrelation, cross-correlation with the input) say
+  one-step innovations (the SCARA, which has no filter: its k-step errors with
+  each window's offset and slope removed, ``ScaraFamily.whiteness_residual``;
+  autocorrelation, cross-correlation with the input) say
   whether a pattern is *detectable*; the verdict asks whether it *matters* on
   the same scale as the rest. A channel is ``white`` unless more than 5 % of its
   autocorrelations leave the 99 % band **and** the part of the innovation a
@@ -152,7 +154,7 @@ def residual_summary(family, ev, start: int, corr: dict | None = None) -> dict:
     """
     d = family.data
     s = slice(start, None)
-    e = ev.innov[s] / d.scale
+    e = family.whiteness_residual(ev, start) / d.scale
     if corr is None:  # the band tests, unless the caller has them (``correlations(...)["summary"]``)
         corr = correlations(e, d.U[s], d.outputs, d.inputs)["summary"]
     fir = _fir_pattern(e, d.U[s])

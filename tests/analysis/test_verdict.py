@@ -103,7 +103,8 @@ def test_every_panel_tells_the_same_verdict(case):
     assert_one_verdict(result(case)[1])
 
 
-@pytest.mark.parametrize("case", ["clean-closed-loop", "clean-open-prbs"])
+@pytest.mark.parametrize("case", ["clean-closed-loop", "clean-open-prbs",
+                                  pytest.param("scara-clean", marks=pytest.mark.slow)])
 def test_nothing_hidden_is_explained_with_no_false_effect(case):
     """The simulator's own record: explained, nothing in the verdict, no window flagged (the filter's
     start-up included), every residual white and independent of the input, the free run within the noise."""
