@@ -26,7 +26,8 @@ start-up transient.
   as MATLAB's ``compare(data, sys, Inf)`` estimates the initial condition, the
   free-run error is taken after a linearised least-squares correction of the
   initial state (free) and of each fitted parameter of the verdict (bounded to
-  ± ``PARAM_SIGMAS`` of its standard deviation from the k-step fit). What is
+  ± ``PARAM_SIGMAS`` of its standard deviation from the k-step fit, or 1 % of
+  its value if wider: ``PARAM_REL_FLOOR``). What is
   left, judged with the same failure windows, is what the model's structure
   cannot follow: a slow effect (viscous friction on a heavy arm) that a 0.2 s
   prediction hides shows here.
@@ -73,6 +74,7 @@ __all__ = ["FAIL_RATIO", "Verdict", "judge", "kstep_failures", "residual_summary
            "startup", "prediction_within_noise", "unexplained"]
 SETTLE_MAX_S = 1.5
 PARAM_SIGMAS = 3.0
+PARAM_REL_FLOOR = 0.01  # … or 1 % of the value, whichever is wider (the k-step σ is optimistic: see free_run_check)
 
 
 # --------------------------------------------------------------------------- start-up
@@ -196,8 +198,9 @@ def _free_run_columns(family, effects, fits, ctx, x0, start, run, r0):
             effs = list(effects)
             effs[k] = Effect(f.sig.id, f.sig.to_params(v, ctx))
             cols.append(((run(effs, x0) - r0) / (step / sj)).ravel())  # per σ
-            lo.append(-PARAM_SIGMAS)
-            hi.append(PARAM_SIGMAS)
+            reach = max(PARAM_SIGMAS, PARAM_REL_FLOOR * abs(float(f.vector[j])) / sj)
+            lo.append(-reach)
+            hi.append(reach)
             names.append(f.sig.id)
     return cols, lo, hi, names
 
@@ -224,6 +227,11 @@ def free_run_check(family, ev, fits, ctx, start: int, suspects=()) -> dict:
     time as one more column of the correction (linearised at the signature's probe and
     bounded by its bounds); those that bring the free run within the noise are listed,
     best first, with the value the free run asks for.
+
+    A parameter may move by ± ``PARAM_SIGMAS`` σ of its k-step fit or 1 % of its value
+    (``PARAM_REL_FLOOR``), whichever is wider: the k-step σ counts the errors as noise, and
+    a free double integrator with gravity (the SCARA's quill) drifts 0.3 m in 8 s from a
+    payload 0.5 g off, 4 k-step σ, while a 1.5 kg payload is known to 0.03 %.
     """
     d = family.data
     s = slice(start, None)

@@ -55,10 +55,12 @@ CASES = {
     "slow-viscous-heavy-arm": lambda: (HEAVY, simulate(HEAVY, excitation(HEAVY, "step", 8.0, seed=3), 8.0,
                                                        ["hub_viscous_friction:coefficient=0.02"], seed=3)),
     "scara-clean": lambda: (SCARA, simulate(SCARA, scara_track, 8.0, seed=53)),
+    # the quill's free run drifts from a payload fitted 4 k-step σ off: the free run may move it by 1 %
+    "scara-payload": lambda: (SCARA, simulate(SCARA, scara_track, 8.0, ["payload:mass=1.5"], seed=25)),
     # a finer, independent beam: its truncated modes leave structured strain the library does not name
     "finer-beam": lambda: (ARM, FEArm(ARM).simulate(smooth, 8.0, seed=54)),
 }
-SLOW = ("scara-clean", "finer-beam")
+SLOW = ("scara-clean", "scara-payload", "finer-beam")
 _CACHE: dict = {}
 
 
@@ -108,7 +110,17 @@ def test_every_panel_tells_the_same_verdict(case):
 def test_nothing_hidden_is_explained_with_no_false_effect(case):
     """The simulator's own record: explained, nothing in the verdict, no window flagged (the filter's
     start-up included), every residual white and independent of the input, the free run within the noise."""
-    out = result(case)[1]
+    _nothing_hidden(result(case)[1])
+
+
+@pytest.mark.slow
+def test_a_found_payload_on_the_scara_is_explained():
+    """A found 1.5 kg SCARA payload: the quill's free run is followed once the payload may move by 1 %."""
+    out = result("scara-payload")[1]
+    assert out["verdict"] == ["payload"] and out["explained"] is True
+
+
+def _nothing_hidden(out):
     assert out["verdict"] == [] and out["explained"] is True
     assert out["failures"]["final"] == [] and out["failures"]["free_run"] == []
     assert all(v["white"] and v["independent_of_input"] for v in out["residuals"].values())
