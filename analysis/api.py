@@ -444,8 +444,9 @@ def _follow_the_free_run(family, engine: Engine, disc: discover.Discovery, ctx, 
     vector = np.array(lead["vector"], float)
     new = discover.adopt(engine, disc, sig, vector, ctx)
     v2 = judge(family, new.final, new.noise_floor, new.verdict, ctx, None, suspects)
+    fit = next((f for f in new.verdict if f.sig.id == sig.id), None)
     ok = bool(v2.free_run["within_noise"] and new.final.cost <= LEAD_COST_RATIO * disc.final.cost
-              and sig.id in [f.sig.id for f in new.verdict])
+              and fit is not None and not discover.negligible(fit, ctx))
     note = {**lead, "adopted": ok, "verdict_before": [f.sig.id for f in disc.verdict],
             "free_run_peak_before": v.free_run["peak_ratio"], "free_run_peak_after": v2.free_run["peak_ratio"]}
     return (new, note, v2) if ok else (disc, note, v)

@@ -59,7 +59,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from analysis.discover import CHANNEL_MARGIN, NOISE_MARGIN
+from analysis.discover import CHANNEL_MARGIN, NEGLIGIBLE, NOISE_MARGIN
 from analysis.residuals import FAIL_RATIO, correlations, failure_windows
 from plant.effects import Effect
 
@@ -268,7 +268,7 @@ def free_run_check(family, ev, fits, ctx, start: int, suspects=()) -> dict:
             b = sorted([float(slo[0] / probe[0]), float(shi[0] / probe[0])])
             rs, ds = _solve(r0, [*cols, col], [*lo, b[0]], [*hi, b[1]])
             fw = failure_windows(d.t[s], rs, np.ones(len(d.outputs)), d.outputs, width, d.h)
-            if not fw:
+            if not fw and abs(float(ds[-1])) >= NEGLIGIBLE:  # a negligible size is no lead (discover.negligible)
                 value = sig.to_params(probe * ds[-1], ctx)
                 found.append({"effect": sig.id, "params": {k: float(v) for k, v in value.items()},
                               "vector": [float(x) for x in probe * ds[-1]],
