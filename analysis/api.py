@@ -2,14 +2,19 @@
 
 The server and ``armlab analyze`` call this. The result's ``to_json()`` is the
 contract's JSON object (``rig``, ``baseline``, ``candidates``, ``verdict``,
-``final``) plus documented extra keys (``model``, ``effects``, ``ladder``,
-``residuals``, ``failures``, ``evaluations``, ``elapsed_s``); ``series()`` gives
-the curves the dashboard plots (measured, model, residuals, spectra).
+``final``, ``explained``/``unexplained``) plus documented extra keys (``model``,
+``effects``, ``ladder``, ``residuals``, ``failures``, ``judgement``,
+``evaluations``, ``elapsed_s``); ``series()`` gives the curves the dashboard
+plots (measured, model, residuals, spectra). ``explained``, ``unexplained``,
+``residuals`` and ``failures`` all come from one judgement,
+``AnalysisResult.judgement`` (``analysis.verdict``), computed once.
 
 Error metric. "Baseline" and "final" fit per channel are those of the
 k-step-ahead prediction (k = ``horizon_s``), MATLAB ``compare(data, sys, k)``:
 a free run of a hub that is a double integrator drifts without bound for any
-model error, so its fit says little; it is reported too (``free_run``).
+model error, so its fit says little; it is reported too (``free_run``), and the
+verdict judges it after re-estimating the initial state and the fitted
+parameters on it (``analysis.verdict.free_run_check``).
 """
 
 from __future__ import annotations
@@ -23,8 +28,12 @@ import numpy as np
 from analysis import discover
 from analysis.arm import ArmFamily, Nominal, TERMS
 from analysis.data import AnalysisInputError, Data, prepare
-from analysis.discover import Engine, error_reduction
-from analysis.residuals import channel_metrics, correlations, failure_windows, spectrum
+from analysis.discover import LAST_RESORT, Engine, error_reduction
+from analysis.residuals import channel_metrics, correlations, spectrum
+from analysis.verdict import (  # noqa: F401  (the margins: re-exported, docs/analysis.md names them here)
+    CHANNEL_EXPLAINED, EXPLAINED_MARGIN, Verdict, judge, kstep_failures, prediction_within_noise, unexplained,
+)
+from analysis.verdict import residual_summary, startup
 from analysis.scara import ScaraFamily, torque_residual
 from analysis.signatures import SIGNATURES
 from analysis.signatures.base import window_torque
@@ -46,6 +55,34 @@ class AnalysisResult:
     elapsed_s: float
     context: object
     extra: dict = field(default_factory=dict)
+    _judgement: Verdict | None = field(default=None, repr=False)
+
+    @property
+    def judgement(self) -> Verdict:
+        """The one verdict on the record (``analysis.verdict``), computed once and read by every panel."""
+        if self._judgement is None:
+            disc = self.discovery
+            sigs = self.extra.get("_signatures") or SIGNATURES
+            suspects = [sg for sg in sigs.values() if sg.id not in LAST_RESORT]
+            self._judgement = judge(self.family, disc.final, disc.noise_floor, disc.verdict, self.context,
+                                    self.extra.get("terms"), suspects)
+        return self._judgement
+
+    def judgement_of(self, ev, fits=()) -> Verdict:
+        """The same judgement of another model of this record (``fits``: its effects' ``discover.Fit`` s)."""
+        return judge(self.family, ev, self.discovery.noise_floor, list(fits), self.context)
+
+    @property
+    def start(self) -> int:
+        """First sample judged: the end of the filter's start-up (``Verdict.startup``), for every model shown.
+
+        Taken from the judgement when it exists, else from the start-up alone (the switches of a
+        session shown without a search need the start, not the whole judgement)."""
+        if self._judgement is not None:
+            return int(self._judgement.startup["index"])
+        if "_startup" not in self.extra:
+            self.extra["_startup"] = startup(self.family, self.discovery.final)
+        return int(self.extra["_startup"]["index"])
 
     # ----------------------------------------------------------------- contract
     def _channels(self, ev) -> dict:
@@ -63,22 +100,48 @@ class AnalysisResult:
         return float(np.mean([v["fit_percent"] for v in ch.values()]))
 
     def _candidate(self, f: discover.Fit, base_ev) -> dict:
+        """One ranked candidate. An effect of the verdict reports the joint fit's values (``params``,
+        ``uncertainty``, and the explanation quotes them); its value fitted alone is kept beside them
+        (``solo_params``, ``solo_uncertainty``) when it differs. ``error_reduction`` stays the
+        effect's alone (the ranking of spec §3)."""
         disc = self.discovery
-        sig = f.sig
-        edef = get_effect(sig.id, self.rig.kind)
-        sigma = _param_sigma(f, self.context)
         er = error_reduction(base_ev.cost, f.cost)
-        info = {"params": f.params, "sigma": sigma, "vector": f.vector, "vector_sigma": f.vector_sigma,
-                "cost_before": base_ev.cost, "cost_after": f.cost, "error_reduction": er,
-                "fit_before": self._fit_percent(base_ev), "fit_after": self._fit_percent(f.evaluation)}
+        joint = next((g for g in disc.verdict if g.sig.id == f.sig.id), None)
+        shown, after = f, f.evaluation
+        if joint is not None:
+            shown, after = joint, self._alone(joint)
+        sig = shown.sig
+        edef = get_effect(sig.id, self.rig.kind)
+        sigma = _param_sigma(shown, self.context)
+        info = {"params": shown.params, "sigma": sigma, "vector": shown.vector, "vector_sigma": shown.vector_sigma,
+                "cost_before": base_ev.cost, "cost_after": after.cost,
+                "error_reduction": error_reduction(base_ev.cost, after.cost),
+                "fit_before": self._fit_percent(base_ev), "fit_after": self._fit_percent(after)}
         try:
             text = sig.explain(info, sig.evidence(self.context), self.context)
         except Exception as exc:  # an explanation must never sink the analysis
             text = f"{edef.physics}. (Explanation unavailable: {exc}.)"
-        return {"effect": sig.id, "params": _jsonable(f.params), "uncertainty": _jsonable(sigma),
-                "error_reduction": round(er, 4), "significant": bool(disc.significant_alone.get(sig.id, False)),
-                "cost": round(f.cost, 6), "fitted": "full" if f.full else "one Gauss–Newton step",
-                "physics": edef.physics, "explanation": text}
+        out = {"effect": sig.id, "params": _jsonable(shown.params), "uncertainty": _jsonable(sigma),
+               "error_reduction": round(er, 4), "significant": bool(disc.significant_alone.get(sig.id, False)),
+               "cost": round(f.cost, 6), "fitted": "full" if f.full else "one Gauss–Newton step",
+               "physics": edef.physics, "explanation": text}
+        if joint is not None:
+            out["params_from"] = "joint fit of the verdict"
+            out["joint_error_reduction"] = round(info["error_reduction"], 4)
+            if _jsonable(f.params) != out["params"]:
+                out["solo_params"] = _jsonable(f.params)
+                out["solo_uncertainty"] = _jsonable(_param_sigma(f, self.context))
+        else:
+            out["params_from"] = "fitted alone"
+        return out
+
+    def _alone(self, fit: discover.Fit):
+        """The nominal model with only this effect, at its (joint) value: what the explanation quotes."""
+        cache = self.extra.setdefault("_alone", {})
+        key = discover._key([fit.effect])
+        if key not in cache:
+            cache[key] = self.family.evaluate([fit.effect])
+        return cache[key]
 
     def to_json(self) -> dict:
         disc = self.discovery
@@ -92,14 +155,12 @@ class AnalysisResult:
             "final": {"channels": self._channels(disc.final), "free_run": self._free_channels(disc.final),
                       "cost": round(disc.final.cost, 6)},
         }
-        explained = within_noise(disc)
+        v = self.judgement
         terms = self.extra.get("terms")
-        if explained and terms:
-            explained = False  # within the noise on average, yet a term of clear form is left: not explained
-        out["explained"] = explained
-        if not explained:
+        out["explained"] = v.explained
+        if not v.explained:
             out["unexplained"] = unexplained(self.data.outputs, disc, out["verdict"], terms,
-                                             self.extra.get("terms_searched", False))
+                                             self.extra.get("terms_searched", False), v)
         out["effects"] = [{"effect": f.sig.id, "params": _jsonable(f.params),
                            "uncertainty": _jsonable(_param_sigma(f, self.context))} for f in disc.verdict]
         out["ladder"] = [{"step": name, "cost": round(ev.cost, 6), "fit_percent": round(self._fit_percent(ev), 3)}
@@ -116,10 +177,14 @@ class AnalysisResult:
         }
         if isinstance(self.rig, FlexArmRig):
             out["model"]["nominal"] = fam.nominal.describe(self.rig.model.modes)
-        out["residuals"] = self.residuals(disc.final)["summary"]
-        out["failures"] = {"baseline": self.failures(base), "final": self.failures(disc.final)}
+        out["residuals"] = v.residuals
+        out["failures"] = {"baseline": self.failures(base), "final": v.failures,
+                           "free_run": v.free_run["failures"]}
+        out["judgement"] = v.to_json()
         if self.extra.get("span"):
             out["span"] = self.extra["span"]
+        if self.extra.get("free_run_lead"):
+            out["judgement"]["free_run_lead"] = _jsonable(self.extra["free_run_lead"])
         if "terms_error" in self.extra:
             out["terms_error"] = self.extra["terms_error"]
         if "terms_s" in self.extra:
@@ -130,16 +195,19 @@ class AnalysisResult:
 
     # ----------------------------------------------------------------- for plots
     def residuals(self, ev) -> dict:
+        """Correlations of the innovations after the start-up; ``summary`` judged as the verdict judges."""
         fam, d = self.family, self.data
-        s = slice(fam.burn, None)
-        return correlations(ev.innov[s], d.U[s], d.outputs, d.inputs)
+        s = slice(self.start, None)
+        out = correlations(fam.whiteness_residual(ev, self.start) / d.scale, d.U[s], d.outputs, d.inputs)
+        out["summary"] = (self.judgement.residuals if ev is self.discovery.final
+                          else residual_summary(fam, ev, self.start, out["summary"]))
+        return out
 
     def failures(self, ev) -> list[dict]:
-        fam, d = self.family, self.data
-        s = slice(fam.burn, None)
-        err = (d.Y[s] - ev.pred[s]) / d.scale
-        band = d.sigma / d.scale
-        return failure_windows(d.t[s], err, np.maximum(band, 1e-3), d.outputs, fam.horizon * d.h, d.h)
+        """k-step failure windows of the model ``ev``, judged as the verdict judges (``analysis.verdict``)."""
+        if ev is self.discovery.final:
+            return self.judgement.failures
+        return kstep_failures(self.family, ev, self.start)
 
     def series(self, ev=None, max_points: int = 4000) -> dict:
         """Decimated curves for the dashboard: measured, model (k-step), free run, residual spectra."""
@@ -154,58 +222,15 @@ class AnalysisResult:
             "measured": {c: d.Y[sl, j].tolist() for j, c in enumerate(d.outputs)},
             "baseline": {c: base.pred[sl, j].tolist() for j, c in enumerate(d.outputs)},
             "model": {c: ev.pred[sl, j].tolist() for j, c in enumerate(d.outputs)},
-            "spectrum": spectrum(d.Y[fam.burn:] - ev.pred[fam.burn:], d.h, d.outputs),
+            "spectrum": spectrum(d.Y[self.start:] - ev.pred[self.start:], d.h, d.outputs),
             "correlations": self.residuals(ev),
         }
 
 
-EXPLAINED_MARGIN = discover.NOISE_MARGIN * 1.5  # the whole error: at most this × the noise floor …
-CHANNEL_EXPLAINED = discover.CHANNEL_MARGIN     # … and no channel above this × its own floor
-
-
 def within_noise(disc: discover.Discovery) -> bool:
-    """Does the model with the verdict predict the record within its noise (spec §3.1 ``explained``)?
-
-    On average (the mean cost at most ``EXPLAINED_MARGIN`` × the noise floor) and in
-    every channel (none above ``CHANNEL_EXPLAINED`` × its floor, the floor of a
-    channel being at least its error scale): a strain channel left far off
-    while θ and θ̇ are fine is not "explained".
-    """
-    floor = float(np.mean(disc.noise_floor))
-    per = np.maximum(np.broadcast_to(np.asarray(disc.noise_floor, float), disc.final.cost_channels.shape), 1.0)
-    return bool(disc.final.cost <= EXPLAINED_MARGIN * floor
-                and np.all(disc.final.cost_channels <= CHANNEL_EXPLAINED * per))
-
-
-def unexplained(outputs, disc: discover.Discovery, verdict: list[str], terms: list[dict] | None,
-                searched: bool) -> dict:
-    """The §3.1 object: what the final model leaves, where, and the terms the data supports."""
-    floor = float(np.mean(disc.noise_floor))
-    per = np.maximum(np.broadcast_to(np.asarray(disc.noise_floor, float), disc.final.cost_channels.shape), 1.0)
-    ratio = disc.final.cost_channels / per
-    order = np.argsort(-ratio)
-    chans = [outputs[j] for j in order if ratio[j] > CHANNEL_EXPLAINED] or [outputs[int(order[0])]]
-    base = disc.baseline.cost
-    remaining = float(min(1.0, np.sqrt(max(disc.final.cost, 0.0) / base))) if base > 0 else 1.0
-    model = f"The model with {', '.join(verdict)}" if verdict else "The nominal model"
-    text = (f"{model} still misses: its prediction error is {np.sqrt(disc.final.cost / floor):.1f}× what noise "
-            f"explains ({100 * remaining:.0f} % of the nominal model's error is left, worst in "
-            f"{', '.join(chans)}), and no further effect of the library removes a significant part of it.")
-    if verdict:
-        text += (f" {', '.join(verdict)} {'removes' if len(verdict) == 1 else 'remove'} part of the error but the "
-                 "residual left is structured, so the record is not called explained.")
-    terms = list(terms or [])
-    if terms:
-        t = terms[0]
-        text += (f" The data supports a term of the form {t['expression']} entering {t['enters']} "
-                 f"(coefficient {t['coefficient']:.3g}; {t['physics']}), which removes "
-                 f"{100 * t['error_reduction']:.0f} % of what is left: write it as a user effect "
-                 "(armlab analyze --effects FILE.toml) to fit and name it.")
-    elif searched:
-        text += (" No candidate term of the dictionary (powers and |θ̇|θ̇ of the rate, springs, Stribeck, cogging "
-                 "harmonics, a torque gain, sensor gains) is significant: look at the failure windows and the "
-                 "residual spectrum, or check the rig file (armlab identify).")
-    return {"text": text, "remaining": round(remaining, 4), "channels": chans, "terms": terms}
+    """Does the model with the verdict predict the record (k-step) within its noise? (spec §3.1, one part
+    of ``analysis.verdict``'s judgement: on average and in every channel.)"""
+    return prediction_within_noise(disc.final, disc.noise_floor)[0]
 
 
 def _jsonable(v):
@@ -370,6 +395,7 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
                 engine = Engine(family, progress, workers=workers)
                 disc = discover.run(family, engine, windows, signatures=sigs)
         ctx = discover.make_context(family, disc.baseline, windows)
+        disc, extra["free_run_lead"], judged = _follow_the_free_run(family, engine, disc, ctx, sigs, progress)
         if terms and isinstance(rig, FlexArmRig) and not within_noise(disc):
             from analysis.terms import search
             progress(0.95, "searching the form of the missing term")
@@ -386,7 +412,44 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     progress(1.0, "done")
     if span:
         extra["span"] = span
-    return AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx, extra)
+    extra["_signatures"] = sigs
+    res = AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx, extra)
+    if not extra.get("terms"):  # the judgement made on the way is the final one (terms would add a reason)
+        res._judgement = judged
+    return res
+
+
+LEAD_COST_RATIO = 1.1  # the k-step error may grow by this much at most when a free-run lead is adopted
+
+
+def _follow_the_free_run(family, engine: Engine, disc: discover.Discovery, ctx, sigs: dict,
+                         progress: Progress) -> tuple[discover.Discovery, dict | None, Verdict]:
+    """When the free run fails and points to a library effect (``free_run.suspects``), adopt it.
+
+    A slow effect (viscous friction on a heavy arm) hardly changes a 0.2 s prediction, so the
+    k-step search may miss it or take a stand-in; the free run sees it. The lead is fitted with
+    the verdict on the k-step error and the stand-in dropped by the backward check
+    (``discover.adopt``); the new model is kept only if its free run is then within the noise and
+    its k-step error at most ``LEAD_COST_RATIO`` × the old. Either way the lead is reported.
+    Returns the discovery, the lead (or None) and the judgement of the discovery returned.
+    """
+    suspects = [sg for sg in sigs.values() if sg.id not in LAST_RESORT]
+    v = judge(family, disc.final, disc.noise_floor, disc.verdict, ctx, None, suspects)
+    leads = v.free_run.get("suspects") or []
+    if v.free_run["within_noise"] or not leads:
+        return disc, None, v
+    lead = leads[0]
+    sig = sigs[lead["effect"]]
+    progress(0.94, f"the free run points to {sig.id}; fitting it with the verdict")
+    vector = np.array(lead["vector"], float)
+    new = discover.adopt(engine, disc, sig, vector, ctx)
+    v2 = judge(family, new.final, new.noise_floor, new.verdict, ctx, None, suspects)
+    fit = next((f for f in new.verdict if f.sig.id == sig.id), None)
+    ok = bool(v2.free_run["within_noise"] and new.final.cost <= LEAD_COST_RATIO * disc.final.cost
+              and fit is not None and not discover.negligible(fit, ctx))
+    note = {**lead, "adopted": ok, "verdict_before": [f.sig.id for f in disc.verdict],
+            "free_run_peak_before": v.free_run["peak_ratio"], "free_run_peak_after": v2.free_run["peak_ratio"]}
+    return (new, note, v2) if ok else (disc, note, v)
 
 
 def _plugin_defs(rig: Rig, sigs: dict):
