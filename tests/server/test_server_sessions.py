@@ -7,7 +7,7 @@ import time
 
 import pytest
 
-from srvhelp import OP, VI, VIEWER, controllers, make_settings, need, start, stop_all, telemetry_until, tweaked_gains
+from srvhelp import OP, VI, VIEWER, WATCHDOG_CYCLES, controllers, make_settings, need, start, stop_all, telemetry_until, tweaked_gains
 
 need("sqlalchemy", "sqlalchemy")
 
@@ -95,4 +95,6 @@ def test_an_experiment_ending_in_its_first_cycles_is_still_recorded(client, chan
         time.sleep(0.05)
     assert exp["end_reason"] == "driver-timeout"
     info = wait_closed(client, exp["session_id"])
-    assert info["end_reason"] == "driver-timeout" and 2 <= info["n_samples"] <= 10
+    # silent after 2 SYNCs: the run ends when the watchdog (srvhelp.WATCHDOG_CYCLES) runs out, and every cycle
+    # until then is in the session
+    assert info["end_reason"] == "driver-timeout" and 2 <= info["n_samples"] <= 2 + WATCHDOG_CYCLES + 3
