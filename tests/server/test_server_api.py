@@ -70,7 +70,10 @@ def run_whole_experiment(client, driver, driver_options):
             assert 800 < loop["rate_hz"] < 1200, loop
         else:
             assert 300 < loop["rate_hz"] < 1200 and "not real-time" in loop["warning"], loop
-        assert loop["period_error_p99_us"] >= 0 and loop["overruns"] >= 0 and loop["cycles"] > 1500
+        # the count is the loop's own; every cycle streamed so far has been counted (on a loop slowed by the
+        # load, 1.6 s of wall time can be fewer than 1600 cycles, so the count is judged against the stream)
+        seen = int(samples(msgs, "cycle")[-1])
+        assert loop["period_error_p99_us"] >= 0 and loop["overruns"] >= 0 and loop["cycles"] >= seen > 0
         assert loop["scheduler"] in ("SCHED_FIFO", "SCHED_OTHER")
 
         r = client.post(f"/api/experiments/{eid}/stop", headers=OP)
