@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib
 import json
 import os
+import time
 
 import pytest
 
@@ -71,6 +72,18 @@ def telemetry_until(ws, pred, limit=2000):
         if pred(m):
             return out
     raise AssertionError(f"condition not met in {limit} messages; last: {out[-1] if out else None}")
+
+
+def wait_until(fn, timeout: float = 20.0, every: float = 0.05, what: str = "condition"):
+    """Call fn until it returns something truthy (returned); an AssertionError naming `what` after timeout s."""
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        last = fn()
+        if last:
+            return last
+        time.sleep(every)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what} (last: {last!r})")
 
 
 def tweaked_gains(gains: dict, factor: float = 1.1) -> tuple[dict, str]:

@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from srvhelp import OP, VI, VIEWER, WATCHDOG_CYCLES, start, stop_all, telemetry_until, tweaked_gains
+from srvhelp import OP, VI, VIEWER, WATCHDOG_CYCLES, start, stop_all, telemetry_until, tweaked_gains, wait_until
 
 
 @pytest.fixture(autouse=True)
@@ -62,17 +62,21 @@ def run_whole_experiment(client, driver, driver_options):
         assert abs(theta[:50].mean()) < 0.05 and abs(theta[-500:].mean() - 0.5) < 0.25, "the arm follows the setpoint"
         assert client.get(f"/api/experiments/{eid}/gains", headers=VI).json()["gains"][key] == pytest.approx(new[key])
 
-        status = client.get("/api/status", headers=VI).json()
-        loop = next(e for e in status["experiments"] if e["id"] == eid)["loop"]
+        # the loop publishes its counters every 50 ms from a side thread, so they may trail the stream by a
+        # few cycles (more on a loaded machine): wait until they have caught up with what was streamed
+        seen = int(samples(msgs, "cycle")[-1])
+
+        def caught_up():
+            status = client.get("/api/status", headers=VI).json()
+            loop = next(e for e in status["experiments"] if e["id"] == eid)["loop"]
+            return loop if loop["cycles"] >= seen else None
+        loop = wait_until(caught_up, what=f"the loop's published cycle count to reach the {seen} streamed")
         # an average over the last seconds. A real-time loop keeps its rate on a loaded machine; one the OS
         # refused real-time scheduling says so, and may be slowed by the load but never stopped by the server
         if loop["realtime"]:
             assert 800 < loop["rate_hz"] < 1200, loop
         else:
             assert 300 < loop["rate_hz"] < 1200 and "not real-time" in loop["warning"], loop
-        # the count is the loop's own; every cycle streamed so far has been counted (on a loop slowed by the
-        # load, 1.6 s of wall time can be fewer than 1600 cycles, so the count is judged against the stream)
-        seen = int(samples(msgs, "cycle")[-1])
         assert loop["period_error_p99_us"] >= 0 and loop["overruns"] >= 0 and loop["cycles"] >= seen > 0
         assert loop["scheduler"] in ("SCHED_FIFO", "SCHED_OTHER")
 

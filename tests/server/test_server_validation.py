@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import time
 
 import pytest
 
-from srvhelp import OP, VI, start, stop_all, tweaked_gains
+from srvhelp import OP, VI, start, stop_all, tweaked_gains, wait_until
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +90,10 @@ def test_unknown_experiment_is_404(client):
 
 def test_none_of_it_disturbed_the_loop(client, eid):
     """After every refused request above, the experiment still runs with no command applied."""
-    before = next(e for e in client.get("/api/status", headers=VI).json()["experiments"] if e["id"] == eid)
-    time.sleep(0.3)
-    after = next(e for e in client.get("/api/status", headers=VI).json()["experiments"] if e["id"] == eid)
+    def status():
+        return next(e for e in client.get("/api/status", headers=VI).json()["experiments"] if e["id"] == eid)
+    before = status()
+    # the loop still counts cycles: wait for its next published count (no sleep that a loaded machine outlasts)
+    wait_until(lambda: status()["loop"]["cycles"] > before["loop"]["cycles"], what="the loop's cycle count to advance")
     exp = client.get(f"/api/experiments/{eid}", headers=VI).json()
     assert exp["state"] == "running" and exp["events"] == [] and exp["setpoint"] is None
-    assert after["loop"]["cycles"] > before["loop"]["cycles"]
