@@ -104,8 +104,6 @@ def closed_loop_on(ctl: Controller, plant_rig: FlexArmRig) -> np.ndarray | None:
     from controllers.pd import ArmPd
 
     if isinstance(ctl, ArmPd):
-        if plant_rig == ctl.rig:
-            return ctl._eigs(ctl.kp, ctl.kd, ctl.ki)
         return ArmPd(plant_rig, ctl.kp, ctl.kd, ctl.ki)._eigs(ctl.kp, ctl.kd, ctl.ki)
     if isinstance(ctl, ArmLqg):
         K = np.atleast_2d(np.asarray(ctl.design.K, dtype=float))

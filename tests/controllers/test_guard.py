@@ -98,9 +98,8 @@ def test_the_effective_inertia_is_the_converged_beams():
     m = arm_model(replace(RIG, model=replace(RIG.model, modes=N)))
     A, B = discretize(*linearize(m), H)
     Cy = output_matrix(m)
-    for kd, unstable in ((1.05 * 2 * J / H, True),):
-        acl = A - B @ (kd * Cy[1:2])
-        assert bool(np.max(np.abs(np.linalg.eigvals(acl))) > 1.0) is unstable
+    kd = 1.05 * 2 * J / H
+    assert np.max(np.abs(np.linalg.eigvals(A - B @ (kd * Cy[1:2])))) > 1.0
 
 
 def test_default_gains_pass_on_the_default_rig():
@@ -132,7 +131,8 @@ def test_an_lqr_is_judged_on_each_hub_with_its_own_estimator():
     assert rows[0]["max_eigenvalue_magnitude"] < 1.0
     heavy = with_hub_inertia(RIG, 10 * RIG.hub.inertia)
     assert heavy.hub.inertia == 10 * RIG.hub.inertia and heavy.arm == RIG.arm
-    # the guard's answer for the heavy hub is the closed loop's, whichever it is, and says so in words
-    if rows[1]["max_eigenvalue_magnitude"] >= 1.0:
-        with pytest.raises(GainError, match="design model is unstable"):
-            check_robust(ctl, [RIG.hub.inertia, 10 * RIG.hub.inertia])
+    # the default LQG, its estimator redesigned for a 10x hub, does not stabilise the mismatched loop
+    # (|lambda| = 1.0034), and the guard says so in words
+    assert rows[1]["max_eigenvalue_magnitude"] > 1.0
+    with pytest.raises(GainError, match="design model is unstable"):
+        check_robust(ctl, [RIG.hub.inertia, 10 * RIG.hub.inertia])

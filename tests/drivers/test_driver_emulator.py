@@ -17,6 +17,8 @@ from drivers.emulator import CanEmulator
 from drivers.registry import make_driver
 from plant.rig import load_rig
 
+from drvhelp import Zero, check_late_replies_one_cycle_old
+
 ARM = load_rig("flexarm-default")
 
 
@@ -162,32 +164,9 @@ def test_late_replies_are_one_cycle_old_not_fresh_and_not_stale():
     """A device answering 150 ms after each SYNC while the driver waits 100 ms (SYNCs back to back, so
     the answer comes 50 ms into the next cycle, ± 50 ms of margin for a loaded machine): every
     sample after the first is the previous SYNC's answer (data age 1), and the watchdog does not trip."""
-    from server.loop import FakeClock, LoopRunner
-
     drv = make_driver("canopen", ARM, {"response_timeout_ms": 100, "sdo_timeout_s": 5, "emulator": {"reply_delay_ms": 150}})
     with drv:
-        checked = 0
-        for k in range(12):
-            t0 = time.monotonic()
-            m = drv.read()
-            took = time.monotonic() - t0
-            # a read that lasted less than the reply delay cannot hold this SYNC's answer: age 1, exactly;
-            # one stretched past it (this thread descheduled on a loaded machine) may truly be fresh
-            if k and took < 0.150:
-                assert m.age == 1 and not m.fresh, (k, m.age, took)
-                checked += 1
-            assert m.age <= 1
-        assert checked >= 6
-        clock = FakeClock()
-        r = LoopRunner(drv, _Zero(), ARM.sampling.period, clock, rig=ARM, watchdog_cycles=2)
-        for _ in range(10):
-            assert r.run_once(), r.stop_detail
-        assert r.stale == 0
-
-
-class _Zero:
-    def step(self, y, r):
-        return np.zeros(1)
+        check_late_replies_one_cycle_old(drv, ARM)
 
 
 def test_wrong_frame_length_names_the_cob_id(tmp_path):
@@ -225,7 +204,7 @@ def test_leaving_operation_enabled_stops_the_command(state, statusword):
 
     drv = make_driver("canopen", ARM, {"response_timeout_ms": 50, "sdo_timeout_s": 5, "emulator": {}})
     with drv:
-        r = LoopRunner(drv, _Zero(), ARM.sampling.period, FakeClock(), rig=ARM)
+        r = LoopRunner(drv, Zero(), ARM.sampling.period, FakeClock(), rig=ARM)
         for _ in range(5):
             assert r.run_once()
         drv.emulator.set_state("amplifier", state)

@@ -3,7 +3,6 @@ counter a TPDO echoes — exact after a skipped answer, one cycle old for a late
 
 from __future__ import annotations
 
-import time
 import tomllib
 
 import numpy as np
@@ -13,6 +12,8 @@ from drivers import canopen_map as cm
 from drivers.registry import make_driver
 from plant.errors import InputError
 from plant.rig import load_rig
+
+from drvhelp import check_late_replies_one_cycle_old
 from plant.tomlio import dumps_toml
 
 ARM = load_rig("flexarm-default")
@@ -104,23 +105,8 @@ def test_late_replies_are_one_cycle_old_by_the_counter(echo_map):
     """A device answering 150 ms after each SYNC while the driver waits 100 ms: each frame carries the
     previous SYNC's counter, so its data is one cycle old (exactly, whatever this thread's timing),
     unless the read itself lasted past the reply (then the frame may be this SYNC's: fresh)."""
-    from server.loop import FakeClock, LoopRunner
-
     with _driver(echo_map, reply_delay_ms=150) as drv:
-        checked = 0
-        for k in range(12):
-            t0 = time.monotonic()
-            m = drv.read()
-            took = time.monotonic() - t0
-            if k and took < 0.150:
-                assert m.age == 1 and not m.fresh, (k, m.age, took)
-                checked += 1
-            assert m.age <= 1
-        assert checked >= 6
-        r = LoopRunner(drv, _Zero(), ARM.sampling.period, FakeClock(), rig=ARM, watchdog_cycles=2)
-        for _ in range(10):
-            assert r.run_once(), r.stop_detail
-        assert r.stale == 0
+        check_late_replies_one_cycle_old(drv, ARM)
 
 
 class _Zero:
