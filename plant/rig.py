@@ -82,6 +82,9 @@ class Tip:
     inertia: float = 0.0  # kg m², the tip body's own inertia about its centre
 
 
+AMPLIFIERS = ("current", "voltage")   # motor.amplifier: what the drive's command sets (torque, or voltage)
+
+
 @dataclass(frozen=True)
 class Motor:
     torque_constant: float     # N m / A
@@ -93,6 +96,24 @@ class Motor:
     friction_torque_max: float | None = None  # N m (datasheet, not in the nominal model)
     rotor_inertia: float | None = None       # kg m², part of hub.inertia on the motor side
     model: str | None = None
+    # "current" (torque) or "voltage" mode, see below; left out of the file when "current", so that rig
+    # versions stored before the option existed keep their digests
+    amplifier: str = field(default="current", metadata={"omit_default": True})
+
+    @property
+    def back_emf_damping(self) -> float:
+        """b = K_T·K_E/R, N m s/rad, on the motor shaft behind a voltage amplifier (0 behind a current one).
+
+        A voltage amplifier applies V = (R/K_T)·u (u in N m of stall torque, seed 002 §2's chain); the
+        winding then gives L di/dt = V − R i − K_E ω, so at low frequency τ = K_T i = u − b ω. A current
+        amplifier's loop cancels the back-EMF: τ = u.
+        """
+        return self.torque_constant * self.back_emf_constant / self.resistance if self.amplifier == "voltage" else 0.0
+
+    @property
+    def electrical_time_constant(self) -> float:
+        """T_e = L/R, s: the winding's lag of the torque behind a voltage amplifier (0 behind a current one)."""
+        return self.inductance / self.resistance if self.amplifier == "voltage" else 0.0
 
     def rotor_inertia_or_default(self, hub_inertia: float) -> float:
         """Rotor-side inertia for drive-train effects, kg m².
@@ -438,7 +459,12 @@ def _parse_flexarm(r: _Reader) -> FlexArmRig:
         friction_torque_max=r.get("motor", "friction_torque_max", "nonneg", None),
         rotor_inertia=r.get("motor", "rotor_inertia", "pos", None),
         model=r.get("motor", "model", "str", None),
+        amplifier=r.get("motor", "amplifier", "str", "current"),
     )
+    if motor.amplifier not in AMPLIFIERS:
+        raise r.fail("motor.amplifier", motor.amplifier,
+                     f"unknown amplifier mode; must be one of {', '.join(map(repr, AMPLIFIERS))} "
+                     "(a current amplifier commands torque; a voltage amplifier leaves the back-EMF and the winding)")
     if motor.continuous_torque is not None and motor.continuous_torque > motor.peak_torque:
         raise r.fail("motor.continuous_torque", motor.continuous_torque,
                      f"must not exceed motor.peak_torque = {motor.peak_torque}")
@@ -573,7 +599,7 @@ def _section_dict(obj: Any) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for f in fields(obj):
         v = getattr(obj, f.name)
-        if v is None:
+        if v is None or (f.metadata.get("omit_default") and v == f.default):
             continue
         out[f.name] = list(v) if isinstance(v, tuple) else v
     return out

@@ -9,7 +9,7 @@ Model. The nominal arm of ``plant.flexarm.model`` plus every knob of
 z = [θ_h, q₁..q_N, (θ_m)] — θ_m, the motor rotor, exists only when the drive
 is compliant or has backlash — and velocities v = ż. The augmented state is
 
-    x = [z (n_z), v (n_z), (τ_d: delivered torque, with an amplifier lag), u]
+    x = [z (n_z), v (n_z), (τ_d: delivered torque, with an amplifier lag or a voltage amplifier), u]
 
 with the held command u as a state of zero derivative, so that the linear
 part ẋ = Āx contains the input and ``expm`` integrates it *exactly*:
@@ -18,7 +18,9 @@ part ẋ = Āx contains the input and ``expm`` integrates it *exactly*:
 
 M_L the linearised mass matrix (1.9) (block-diagonal with the rotor), K the
 beam stiffness (+ the compliance spring), D modal damping and viscous
-friction, e_act the joint the motor drives. The nonlinear remainder — the
+friction, e_act the joint the motor drives. Behind a voltage amplifier
+(``motor.amplifier = "voltage"``) τ_d is the winding's current times K_T:
+(L/R) τ̇_d = u − τ_d − (K_T K_E/R) ω_m (``rig.Motor.back_emf_damping``). The nonlinear remainder — the
 configuration-dependent inertia J_T + qᵀ(N − G)q, Coriolis 2θ̇qᵀ(N − G)q̇ and
 centrifugal θ̇²(N − G)q of (1.7)–(1.8), gravity of a tilted plane, the backlash
 dead zone — is integrated by Lawson's integrating-factor RK4: exact when the
@@ -321,7 +323,12 @@ def build_arm_plant(rig: FlexArmRig, truth: ArmTruth | None = None, h: float | N
     N = m.n_modes
     nz = N + 1 + (1 if drive else 0)
     rotor = N + 1 if drive else -1
-    lag = truth.amp_time_constant > 0.0
+    # behind a voltage amplifier the winding lags the torque by T_e = L/R and the back-EMF damps the motor
+    # shaft: T τ̇_d = u − τ_d − b ω_m. An amplifier lag as well is folded into one pole, T = T_a + T_e (two
+    # small poles in series have that sum as their low-frequency delay)
+    T_lag = truth.amp_time_constant + rig.motor.electrical_time_constant
+    b_emf = rig.motor.back_emf_damping
+    lag = T_lag > 0.0
     na = 2 * nz + (1 if lag else 0) + 1
     i_u = na - 1
     i_tau = 2 * nz if lag else i_u
@@ -349,7 +356,8 @@ def build_arm_plant(rig: FlexArmRig, truth: ArmTruth | None = None, h: float | N
     A[nz:2 * nz, nz:2 * nz] = -Minv @ D
     A[nz:2 * nz, i_tau] = Minv[:, j_act]
     if lag:
-        lag_rows(A, i_tau, i_u, truth.amp_time_constant)
+        lag_rows(A, i_tau, i_u, T_lag)
+        A[i_tau, nz + j_act] = -b_emf / T_lag
 
     nsub = _substeps(truth, max(J_m, 1e-12), h, k_contact)
     # the linear part is exact at any step, but the remainder is sampled through

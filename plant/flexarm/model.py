@@ -73,6 +73,7 @@ class ArmModel:
     tip_inertia: float
     gauge_positions: tuple[float, ...]
     geometric: bool = True
+    hub_damping: float = 0.0   # N m s/rad on θ: the back-EMF behind a voltage amplifier (Motor.back_emf_damping)
 
     @property
     def n_modes(self) -> int:
@@ -99,6 +100,13 @@ class ArmModel:
         K = np.zeros((n + 1, n + 1))
         K[1:, 1:] = self.K
         return K
+
+    @property
+    def DL(self) -> np.ndarray:
+        """Linearised damping of the nominal model, (N+1, N+1): the hub's back-EMF b on θ, nothing else."""
+        D = np.zeros((self.n_modes + 1, self.n_modes + 1))
+        D[0, 0] = self.hub_damping
+        return D
 
     @property
     def NG(self) -> np.ndarray:
@@ -167,6 +175,7 @@ def _arm_model(rig: FlexArmRig, n: int, bnd: str, extra_tip_mass: float, hub_ine
         w=w, m1=rho_a * L**2 / 2 + M * L, length=L, rho_a=rho_a, ei=ei,
         thickness=rig.arm.thickness, hub_inertia=Ih, tip_mass=M, tip_inertia=Jp,
         gauge_positions=tuple(rig.gauges.positions), geometric=geometric,
+        hub_damping=rig.motor.back_emf_damping,
     )
 
 
@@ -236,12 +245,19 @@ def energy(x: np.ndarray, m: ArmModel) -> float:
 
 # --------------------------------------------------------------------------- linear
 def linearize(m: ArmModel) -> tuple[np.ndarray, np.ndarray]:
-    """Continuous state space (1.10): A_c (2N+2, 2N+2), B_c (2N+2, 1), about rest."""
+    """Continuous state space (1.10): A_c (2N+2, 2N+2), B_c (2N+2, 1), about rest.
+
+    Behind a voltage amplifier the back-EMF b = K_T·K_E/R damps the hub (``m.hub_damping``); the
+    winding's lag L/R (about 1 ms) is left to the simulator (``plant.flexarm.kernel``), which keeps
+    it as a state: the design model keeps its 2N+2 states.
+    """
     n1 = m.n_modes + 1
     Minv = np.linalg.inv(m.ML)
     A = np.zeros((2 * n1, 2 * n1))
     A[:n1, n1:] = np.eye(n1)
     A[n1:, :n1] = -Minv @ m.KL
+    if m.hub_damping > 0.0:
+        A[n1:, n1:] = -Minv @ m.DL
     B = np.zeros((2 * n1, 1))
     B[n1:, 0] = Minv[:, 0]
     return A, B
