@@ -26,7 +26,7 @@ listed as alternatives, with the experiment that would separate them.
 Physics the rig file has no key for — damping, friction — is returned as
 effects in the analysis engine's form (``modal_damping:ratio=…``), fitted
 the same way: the one modal damping ratio of the simulator
-(``plant.effects.modal_damping``, defined on the hub-locked modes) whose
+(``plant.effects.modal_damping``, defined on the released modes) whose
 damped linear model reproduces the measured damping of the system's modes.
 """
 
@@ -41,7 +41,7 @@ import numpy as np
 from scipy.linalg import eigvals
 from scipy.optimize import least_squares, minimize_scalar
 
-from plant.effects.modal_damping import modal_damping_matrix
+from plant.effects.modal_damping import classical_damping_matrix, modal_damping_matrix
 from plant.errors import InputError
 from plant.flexarm.model import ArmModel, arm_model
 from plant.rig import FlexArmRig, with_values
@@ -262,14 +262,12 @@ def propose(rig: FlexArmRig, obs: list[Observation], max_keys: int = 2, top: int
 # --------------------------------------------------------------------------- effects
 def system_modes(m: ArmModel, ratio: float, hub: str) -> tuple[np.ndarray, np.ndarray]:
     """(f_n Hz, ζ) of the damped linear arm with the simulator's modal damping ``ratio``."""
-    n = m.n_modes
-    D = modal_damping_matrix(m.Mqq, m.K, ratio)
+    # ζ = ratio on the modes of the arm as it is run: released (hub free), or braked, where the simulator's
+    # heavy hub makes the clamped-free modes the released ones
     if hub == "free":
-        M, K = m.ML, m.KL
-        Dz = np.zeros((n + 1, n + 1))
-        Dz[1:, 1:] = D
+        M, K, Dz = m.ML, m.KL, modal_damping_matrix(m.ML, m.KL, ratio)
     else:
-        M, K, Dz = m.Mqq, m.K, D
+        M, K, Dz = m.Mqq, m.K, classical_damping_matrix(m.Mqq, m.K, ratio)
     k = M.shape[0]
     Mi = np.linalg.inv(M)
     A = np.block([[np.zeros((k, k)), np.eye(k)], [-Mi @ K, -Mi @ Dz]])
@@ -295,5 +293,5 @@ def damping_effect(m: ArmModel, hub: str, modes: list[int], zetas: list[float]) 
     _, zs = system_modes(m, ratio, hub)
     return {"effect": f"modal_damping:ratio={ratio:.3g}", "id": "modal_damping", "params": {"ratio": ratio},
             "reproduces": [{"mode": k, "measured": z, "model": float(zs[k - 1])} for k, z in pairs if k <= len(zs)],
-            "text": (f"modal damping ratio {ratio:.3g} on the hub-locked modes (the simulator's modal_damping) "
+            "text": (f"modal damping ratio {ratio:.3g} on the released modes (the simulator's modal_damping) "
                      f"gives the measured damping of the {'hub-free' if hub == 'free' else 'hub-locked'} modes")}

@@ -254,6 +254,10 @@ def free_spectrum(t: np.ndarray, eps: np.ndarray, names: tuple[str, ...], torque
         free &= np.abs(f - f[i]) > max(3.0 * bw, 3.0 / T)  # never detect this mode twice
         if fit is None or fit.f_damped < max(fmin, 5.0 / (fit.length * h)) or not 1e-4 < fit.zeta < 0.5:
             continue  # no damped oscillation there (a drift, a step, an undamped line)
+        if any(abs(fit.f_damped - m.f_damped) < max(3.0 * m.sigma / math.pi, 3.0 / T) for m in fits):
+            # what a mode found already leaves behind (a lightly damped mode whose frequency wanders with the
+            # hub's rate leaves a broad skirt) converges back onto it: the same mode, not a second one
+            continue
         fits.append(fit)
         resid = resid - fit.signal(n, h)
     if not fits:

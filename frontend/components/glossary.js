@@ -33,7 +33,7 @@ export const GLOSSARY = {
 /** One sentence relating the two damping figures a student meets (characterise vs. analysis). */
 export const DAMPING_RELATION = 'The characterise page\'s ζ is the total damping of a mode measured on a free ring-down '
   + '(the structure, the air and, through the coupling, the hub\'s friction and control all take energy out); the analysis\'s '
-  + '"modal damping" ζ is only what has to be added to this model, on this record, on top of the damping the model already '
+  + '"modal damping" ζ (defined, like the measured one, on the modes of the released arm) is only what has to be added to this model, on this record, on top of the damping the model already '
   + 'has from the hub and the controller, so the two differ and the measured ζ is usually the larger.';
 
 let counter = 0;

@@ -340,7 +340,9 @@ def build_arm_plant(rig: FlexArmRig, truth: ArmTruth | None = None, h: float | N
     K[:N + 1, :N + 1] = m.KL
     D = np.zeros((nz, nz))
     if truth.damping_ratio > 0.0:
-        D[1:N + 1, 1:N + 1] = modal_damping_matrix(m.Mqq, m.K, truth.damping_ratio)
+        ML = m.ML
+        ML[0, 0] += J_m     # ζ refers to the released arm: the rotor turns with the hub
+        D[:N + 1, :N + 1] = modal_damping_matrix(ML, m.KL, truth.damping_ratio)
     if drive:
         M[rotor, rotor] = J_m
     if truth.viscous > 0.0:

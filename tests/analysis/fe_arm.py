@@ -56,11 +56,15 @@ class FEArm:
         K[1:, 1:] = Kb
         D = np.zeros((n, n))
         if damping_ratio > 0:
-            lam, V = np.linalg.eigh(np.linalg.solve(np.linalg.cholesky(Mb), np.linalg.solve(np.linalg.cholesky(Mb), Kb).T))
+            # classical damping with ratio ζ on every mode of the released FE arm (hub free), none on the
+            # rigid rotation: the definition of the simulator's modal_damping, on this discretisation
             from scipy.linalg import eigh
-            lam, V = eigh(Kb, Mb)
-            MV = Mb @ V
-            D[1:, 1:] = MV @ np.diag(2 * damping_ratio * np.sqrt(np.maximum(lam, 0))) @ MV.T
+            lam, V = eigh(K, M)
+            w = np.sqrt(np.maximum(lam, 0))
+            w[0] = 0.0
+            MV = M @ V
+            D = MV @ np.diag(2 * damping_ratio * w) @ MV.T
+            D[0, :] = D[:, 0] = 0.0
         self.n, self.M, self.K, self.D = n, M, K, D
         Minv = np.linalg.inv(M)
         A = np.zeros((2 * n, 2 * n))

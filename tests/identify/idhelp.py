@@ -1,14 +1,15 @@
 """Helpers of the identification tests: experiments on the simulator and their independent truth.
 
-The truth of a simulated free vibration is the simulated system's own modes:
-the eigenvalues λ of the damped linear model the simulator integrates,
+The truth of a simulated free vibration is the simulated system's own modes. The simulator's modal
+damping (plant.effects.modal_damping) is classical in the released arm's modes with ratio ζ, so by the
+theory of classically damped systems each mode of the arm it simulates has |λ| = ωᵢ, the undamped
+frequency, and −Re λ/|λ| = ζ exactly:
 
-    M ẍ + D ẋ + K x = 0,   hub free: M = M_L, K = K_L (1.9), D = diag(0, D_q);
-                           hub locked: M = M_qq, K = K, D = D_q,
+    hub free: ωᵢ² the eigenvalues of (K_L, M_L) (1.9), the rigid rotation left out;
+    hub locked: the braked rig (a hub heavy enough to hold it), whose released modes are the
+    clamped-free ones, (K, M_qq), to 1e-6.
 
-with D_q = M_qq V diag(2ζωᵢ) Vᵀ M_qq the simulator's modal damping on the
-hub-locked modes (plant.effects.modal_damping). Frequencies |λ|/2π, damping
-−Re λ/|λ|. Computed here from the model matrices, not with the code under test.
+Computed here from the model matrices, not with the code under test.
 """
 
 from __future__ import annotations
@@ -34,22 +35,8 @@ def damped_truth(rig: FlexArmRig, ratio: float, hub: str) -> tuple[np.ndarray, n
     ``rig`` is that system (to 1e-6), whatever the nominal mode set.
     """
     m = arm_model(rig) if hub == "free" else arm_model(rig, boundary="clamped-free")
-    lam, V = eigh(m.K, m.Mqq)
-    MV = m.Mqq @ V
-    Dq = MV @ np.diag(2 * ratio * np.sqrt(lam)) @ MV.T
-    n = m.n_modes
-    if hub == "free":
-        M, K = m.ML, m.KL
-        D = np.zeros((n + 1, n + 1))
-        D[1:, 1:] = Dq
-    else:
-        M, K, D = m.Mqq, m.K, Dq
-    k = M.shape[0]
-    A = np.block([[np.zeros((k, k)), np.eye(k)], [-np.linalg.solve(M, K), -np.linalg.solve(M, D)]])
-    ev = np.linalg.eigvals(A)
-    ev = ev[ev.imag > 1e-6]
-    ev = ev[np.argsort(np.abs(ev))]
-    return np.abs(ev) / (2 * math.pi), -ev.real / np.abs(ev)
+    lam = eigh(m.KL, m.ML, eigvals_only=True)[1:] if hub == "free" else eigh(m.K, m.Mqq, eigvals_only=True)
+    return np.sqrt(lam) / (2 * math.pi), np.full(len(lam), float(ratio))
 
 
 def doublet(amplitude: float = 0.5, width: float = 0.02, start: float = 0.1) -> np.ndarray:

@@ -1,10 +1,9 @@
 """Free vibration: frequencies within 0.5 %, damping within 15 % of the simulated system's own modes.
 
-Truth (idhelp.damped_truth): the eigenvalues of the damped linear model the
-simulator integrates — for the released arm the hub-free modes of
-(M_L, D, K_L), whose damping is *not* the simulator's modal ratio (that is
-defined on the hub-locked modes: ratio 0.005 gives ζ = 1.72 % and 2.34 %
-on the hub-free modes 9.43 and 25.7 Hz). With the spec's sensor noise.
+Truth (idhelp.damped_truth): the modes of the classically damped system the
+simulator integrates — for the released arm the hub-free modes of (M_L, K_L),
+each with the simulator's modal ratio as its ζ (the ratio is defined on the
+released modes). With the spec's sensor noise.
 """
 
 from __future__ import annotations

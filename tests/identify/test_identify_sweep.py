@@ -107,8 +107,11 @@ def test_a_short_prbs_is_still_told_from_a_motor_below_the_arms_first_zero():
     """10 s: the averaged spectrum's lowest coherent lines (~4 Hz) lie above the first hub-locked
     frequency (2.08 Hz), where an arm's phase has flipped; the rule reads the fine lines below it."""
     u = excitation(RIG, "prbs", 10.0, amplitude=0.25, seed=3, hold=0.002)
-    rec = simulate(RIG, u, 10.0, ["modal_damping:ratio=0.01"], seed=1)
+    # ζ = 3 % on the released modes (what ratio 0.01 gave when it was defined on the hub-locked ones): the
+    # 10 s record's 0.49 Hz lines resolve the 0.57 Hz half-power band of mode 1. At ζ = 1 % (0.19 Hz) the
+    # fit misses mode 1 on so short a record; that is the resolution's limit, not this rule's
+    rec = simulate(RIG, u, 10.0, ["modal_damping:ratio=0.03"], seed=1)
     fit = identify(RIG, rec)["sweep"]["fit"]
     assert fit["structure"] == "arm", fit["structure_rule"]
-    f_free, _ = damped_truth(RIG, 0.01, "free")
+    f_free, _ = damped_truth(RIG, 0.03, "free")
     assert [m["f_free_hz"] for m in fit["arm"]["modes"]][:2] == pytest.approx(f_free, rel=0.005)

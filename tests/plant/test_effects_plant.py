@@ -6,6 +6,7 @@ import math
 
 import numpy as np
 import pytest
+from scipy.linalg import eigh
 
 from plant.effects import BUILTIN, REGISTRY, apply_effects, effects_for, get_effect, parse_effect
 from plant.effects.base import ArmTruth, Effect
@@ -81,14 +82,39 @@ def test_viscous_friction_terminal_velocity():
     assert X[-1, 3] == pytest.approx(tau / b, rel=1e-3)
 
 
-def test_modal_damping_matrix_is_modal():
-    m = arm_model(RIG, modes=3, boundary="clamped-free")  # exact hub-locked modes: M_qq, K diagonal
-    D = modal_damping_matrix(m.Mqq, m.K, 0.02)
-    w = 2 * np.pi * m.clamped_frequencies_hz()
-    assert np.diag(D) == pytest.approx(2 * 0.02 * w * np.diag(m.Mqq), rel=1e-9)
+def test_modal_damping_matrix_is_modal_in_the_released_modes():
+    m = arm_model(RIG, modes=3)
+    D = modal_damping_matrix(m.ML, m.KL, 0.02)
+    lam, V = eigh(m.KL, m.ML)
+    assert np.all(D[0] == 0.0) and np.all(D[:, 0] == 0.0)      # no damping of the rigid rotation
+    assert V.T @ D @ V == pytest.approx(np.diag(2 * 0.02 * np.sqrt(np.r_[0.0, lam[1:]])), abs=1e-9)
     _, X, _ = run(ArmTruth(damping_ratio=0.02), np.zeros(3000), q=[5e-3, 0])
     E = [energy(x[:6], arm_model(RIG)) for x in X[::100]]
     assert np.all(np.diff(E) <= 1e-12) and E[-1] < 0.2 * E[0]
+
+
+def log_decrement_ratio(y: np.ndarray) -> float:
+    """ζ from the decay of a ring-down's positive peaks (δ over all cycles), as a lab measures it."""
+    i = np.flatnonzero((y[1:-1] > y[:-2]) & (y[1:-1] >= y[2:]) & (y[1:-1] > 0)) + 1
+    n = len(i) - 1
+    delta = math.log(y[i[0]] / y[i[-1]]) / n
+    return delta / math.sqrt(4 * math.pi**2 + delta**2)
+
+
+@pytest.mark.parametrize("extra", [0, 4])
+@pytest.mark.parametrize("mode", [1, 2])
+def test_a_ring_down_of_the_released_arm_measures_the_ratio_typed_in(mode, extra):
+    """modal_damping:ratio=0.005, the arm released (zero torque) from its mode's shape: the strain's log
+    decrement gives 0.005, for each mode and whatever the number of modes the simulator keeps. (Defined on
+    the hub-locked modes it read 1.72 % and 2.34 %.)"""
+    p = build_arm_plant(RIG, ArmTruth(damping_ratio=0.005, extra_modes=extra, nonlinear=False))
+    lam, V = eigh(p.model.KL, p.model.ML)
+    shape = V[:, mode] / np.max(np.abs(V[1:, mode])) * 2e-3       # 2 mm of modal coordinate
+    x0 = p.initial_state(theta=shape[0], q=shape[1:])
+    n = 4000
+    X, Y = np.zeros((n, p.n_aug)), np.zeros((n, p.n_outputs))
+    run_open_loop(x0, np.zeros(n), p.params, p.workspace(), Y, X)
+    assert log_decrement_ratio(Y[:, 2]) == pytest.approx(0.005, rel=0.01)
 
 
 def test_extra_mode_adds_strain_content_beyond_the_nominal_modes():
