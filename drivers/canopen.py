@@ -39,6 +39,7 @@ from typing import Any
 import numpy as np
 from pydantic import Field, field_validator
 
+from drivers import canopen_bringup as cb
 from drivers import canopen_faults as cf
 from drivers import canopen_map as cm
 from drivers import emcy as em
@@ -85,6 +86,11 @@ class CanopenOptions(DriverOptions):
     response_timeout_ms: float | None = Field(None, gt=0, le=100,
                                               description="wait for TPDOs after SYNC (None: 0.7 period)")
     sdo_timeout_s: float = Field(0.5, gt=0, le=10)
+    boot_timeout_s: float = Field(5.0, gt=0, le=60, description="each node's boot-up message must follow the NMT "
+                                  "reset communication within this")
+    heartbeat_ms: int = Field(100, ge=0, le=10000, description="heartbeat producer time written to each node's "
+                              "0x1017, ms; the driver supervises it (a node silent for 5 such times, or one whose "
+                              "heartbeat leaves NMT operational, is a fault). 0: no heartbeat")
     emulator: EmulatorOptions | None = Field(None, description="start the device emulator in a process of its own "
                                                                "(interface and channel are then not used)")
 
@@ -155,7 +161,9 @@ class CanopenDriver(Driver):
         net.NOTIFIER_CYCLE = 0.02
         try:
             net.connect()
-            self._configure(net, m)
+            o = self.options
+            self.identities = cb.bring_up(net, m, sdo_timeout_s=o.sdo_timeout_s, boot_timeout_s=o.boot_timeout_s,
+                                          heartbeat_ms=o.heartbeat_ms)
         except Exception:
             self._shutdown_bus(net)
             raise
@@ -214,78 +222,9 @@ class CanopenDriver(Driver):
             raise DriverError(f"canopen: {self._length_fault}")
         self._syncs = self._missed = self._stale_cycles = self._late = self._received = 0
         self._answers = [0] * len(self._answers)
-
-    def _configure(self, net, m: cm.CanMap) -> None:
-        import canopen
-
-        nodes = {}
-        for nd in m.nodes:
-            rn = canopen.RemoteNode(nd.node_id, canopen.ObjectDictionary())
-            net.add_node(rn)
-            rn.sdo.RESPONSE_TIMEOUT = self.options.sdo_timeout_s
-            nodes[nd.name] = rn
-        net.send_message(0, cm.nmt_frame(cm.NMT_PRE_OPERATIONAL))
-
-        def sdo_write(nd, index, sub, typ, value):
-            try:
-                nodes[nd.name].sdo.download(index, sub, struct.pack("<" + cm.TYPES[typ][0], value))
-            except Exception as exc:
-                raise DriverError(f"canopen: node {nd.name!r} (id {nd.node_id}): SDO write 0x{index:04X}:{sub:02X} "
-                                  f"failed ({exc}); check wiring, bitrate and node id") from exc
-
-        def sdo_read(nd, index, sub, typ):
-            try:
-                data = nodes[nd.name].sdo.upload(index, sub)
-            except Exception as exc:
-                raise DriverError(f"canopen: node {nd.name!r} (id {nd.node_id}): SDO read 0x{index:04X}:{sub:02X} "
-                                  f"failed ({exc})") from exc
-            return struct.unpack_from("<" + cm.TYPES[typ][0], data)[0]
-
-        for nd in m.nodes:
-            for w in nd.sdo:
-                sdo_write(nd, w.index, w.subindex, w.type, w.value)
-            # CiA 301 0x1019: every consumer expects SYNCs of 1 byte, counting 1..N (a value the node's
-            # own sdo list writes wins)
-            if m.sync_counter and not any(w.index == 0x1019 for w in nd.sdo):
-                try:
-                    sdo_write(nd, 0x1019, 0, "u8", m.sync_counter)
-                except DriverError as exc:
-                    raise DriverError(f"{exc}. A device without the SYNC counter object 0x1019: set [sync] "
-                                      "counter = 0 in the mapping file") from exc
-            if m.configure_pdos:       # CiA 301 §7.4.8: disable, clear, map, count, enable
-                for comm, mapping, pdos in ((0x1400, 0x1600, nd.rpdos), (0x1800, 0x1A00, nd.tpdos)):
-                    for p in pdos:
-                        n = p.number - 1
-                        sdo_write(nd, comm + n, 1, "u32", 0x80000000 | p.cob_id)
-                        sdo_write(nd, comm + n, 2, "u8", 1)
-                        sdo_write(nd, mapping + n, 0, "u8", 0)
-                        for k, mv in enumerate(p.mapping_values(), start=1):
-                            sdo_write(nd, mapping + n, k, "u32", mv)
-                        sdo_write(nd, mapping + n, 0, "u8", len(p.entries))
-                        sdo_write(nd, comm + n, 1, "u32", p.cob_id)
-        net.send_message(0, cm.nmt_frame(cm.NMT_START))
-        for nd in m.nodes:
-            if nd.profile != "cia402":
-                continue
-            if cm.statusword_state(sdo_read(nd, 0x6041, 0, "u16")) in ("fault", "fault reaction active"):
-                code = sdo_read(nd, 0x603F, 0, "u16")
-                raise DriverError(f"canopen: amplifier {nd.name!r} (id {nd.node_id}) is in the CiA 402 fault state: "
-                                  f"error code 0x603F = 0x{code:04X} ({em.describe(code)}). Remove the cause, then "
-                                  f"reset the fault (POST /api/drivers/canopen/fault-reset, or the dashboard's "
-                                  f"'Fault reset' button) and start again")
-            for cw, want in ((cm.CW_SHUTDOWN, "ready to switch on"), (cm.CW_SWITCH_ON, "switched on"),
-                             (cm.CW_ENABLE_OPERATION, "operation enabled")):
-                sdo_write(nd, 0x6040, 0, "u16", cw)
-                deadline = time.monotonic() + self.options.sdo_timeout_s
-                while (got := cm.statusword_state(sdo_read(nd, 0x6041, 0, "u16"))) != want:
-                    if time.monotonic() > deadline:
-                        raise DriverError(f"canopen: amplifier {nd.name!r} (id {nd.node_id}) is {got!r} after "
-                                          f"controlword 0x{cw:04X}; expected {want!r}")
-                    time.sleep(0.002)
-            mode = sdo_read(nd, 0x6061, 0, "i8")
-            if mode != cm.MODE_CYCLIC_SYNC_TORQUE:
-                raise DriverError(f"canopen: amplifier {nd.name!r} reports mode {mode} (0x6061); "
-                                  f"cyclic synchronous torque ({cm.MODE_CYCLIC_SYNC_TORQUE}) is needed")
+        # heartbeats sent before NMT start (pre-operational) may still be queued: supervision starts here
+        self._hb_last = [time.monotonic()] * len(self._hb_last)
+        self._hb_fault.clear()
 
     def _build_cyclic(self, m: cm.CanMap) -> None:
         import can
@@ -324,6 +263,13 @@ class CanopenDriver(Driver):
         self._emcy_cob = {em.EMCY_BASE + nd.node_id: ni for ni, nd in enumerate(m.nodes)}
         self._emcy_fault: dict[int, str] = {}
         self._emcy_count = 0
+        #: heartbeat COB-ID → node index; per node the last heartbeat's time and, while its NMT state
+        #: is not operational, the fault text (consumer time: 5 producer times, 0x1017)
+        hb = self.options.heartbeat_ms
+        self._hb_cob = {0x700 + nd.node_id: ni for ni, nd in enumerate(m.nodes)} if hb else {}
+        self._hb_timeout = 5 * hb / 1000.0
+        self._hb_last = [time.monotonic()] * len(m.nodes)
+        self._hb_fault: dict[int, str] = {}
         #: the SYNC; with a counter (0x1019 = N) its one data byte counts 1, 2 … N, 1 … (CiA 301 §7.2.5)
         self._ctr_n = m.sync_counter
         self._ctr = 0                # the last SYNC's counter (kept across the anchor's reset of _syncs)
@@ -431,6 +377,8 @@ class CanopenDriver(Driver):
             ni = self._emcy_cob.get(msg.arbitration_id)
             if ni is not None:
                 self._on_emcy(ni, msg.data)
+            elif (ni := self._hb_cob.get(msg.arbitration_id)) is not None:
+                self._on_heartbeat(ni, msg.data)
             return -1
         pdo, slots, k, ni = hit
         if len(msg.data) != pdo.size:
@@ -469,6 +417,17 @@ class CanopenDriver(Driver):
         self.events.append({"kind": "emcy", "payload": {"node": nd.name, "node_id": nd.node_id, **e.as_dict(),
                                                          "text": text}})
         log.warning("canopen: %s", text)
+
+    def _on_heartbeat(self, ni: int, data) -> None:
+        """A heartbeat (CiA 301 §7.2.8.3.2): its time, and a fault while the node is not operational."""
+        self._hb_last[ni] = time.monotonic()
+        state = data[0] & 0x7F if len(data) else -1
+        if state == 0x05:
+            self._hb_fault.pop(ni, None)
+        elif ni not in self._hb_fault:
+            words = cb.NMT_STATES.get(state, "an unknown state")
+            self._hb_fault[ni] = (f"{cb.who(self._map.nodes[ni])}: heartbeat says NMT {words} (0x{state & 0xFF:02X}): "
+                                  "it left operational, no PDO is processed")
 
     def read(self) -> Measurement:
         import can
@@ -542,6 +501,14 @@ class CanopenDriver(Driver):
         if self._emcy_fault:
             emcy = "; ".join(self._emcy_fault.values())
             m.fault = emcy if m.fault is None else f"{m.fault}; {emcy}"
+        if self._hb_cob:
+            for ni, last in enumerate(self._hb_last):
+                if m.t - last > self._hb_timeout and ni not in self._hb_fault:
+                    self._hb_fault[ni] = (f"{cb.who(self._map.nodes[ni])}: no heartbeat for {m.t - last:.3g} s "
+                                          f"(producer time 0x1017 = {self.options.heartbeat_ms} ms)")
+            if self._hb_fault:
+                hb = "; ".join(self._hb_fault.values())
+                m.fault = hb if m.fault is None else f"{m.fault}; {hb}"
         if m.fault is not None and self._state != "fault":
             self._state = "fault"
         return m

@@ -193,6 +193,8 @@ class NodeMap:
     rpdos: tuple[Pdo, ...]      # server → device, applied on the next SYNC
     tpdos: tuple[Pdo, ...]      # device → server, sent on every SYNC
     sdo: tuple[SdoWrite, ...]   # written once at start-up, in order
+    vendor_id: int | None = None     # expected 0x1018:01 (None: not checked)
+    product_code: int | None = None  # expected 0x1018:02 (None: not checked)
 
 
 @dataclass(frozen=True)
@@ -318,7 +320,8 @@ def parse_map(doc: Mapping[str, Any], kind: str, n_gauges: int = 3, source: str 
             if pdo.cob_id in cob_ids:
                 raise _fail(p, f"0x{pdo.cob_id:03X}", f"COB-ID already used by {cob_ids[pdo.cob_id]}", source)
             cob_ids[pdo.cob_id] = name
-        nodes.append(NodeMap(name, nid, prof, tuple(rp), tuple(tp), tuple(sdo)))
+        ident = {k: _int(nd, k, p, 0, 2**32 - 1, source) if k in nd else None for k in ("vendor_id", "product_code")}
+        nodes.append(NodeMap(name, nid, prof, tuple(rp), tuple(tp), tuple(sdo), **ident))
     inputs, outputs = required_signals(kind, n_gauges)
     seen_in = [e.signal for n in nodes for pdo in n.rpdos for e in pdo.entries if e.signal not in NODE_SIGNALS]
     seen_out = [e.signal for n in nodes for pdo in n.tpdos for e in pdo.entries if e.signal not in NODE_SIGNALS]

@@ -96,11 +96,14 @@ def _od(node: cm.NodeMap):
     add_var(0x1017, "u16", 0, "producer heartbeat time")
     add_var(0x1001, "u8", 0, "error register")
     add_var(0x1019, "u8", 0, "synchronous counter overflow value")
+    for sub, value in ((1, 0), (2, 0x0A4D), (3, 0x00010000), (4, node.node_id)):   # identity: vendor ID 0 (none)
+        add_sub(0x1018, sub, "u32", value, "identity object")
     if node.profile == "cia402":
         for index, typ, default in ((0x603F, "u16", 0), (0x6040, "u16", 0),
                                     (0x6041, "u16", cm.STATUSWORD["switch on disabled"]),
                                     (0x6060, "i8", 0), (0x6061, "i8", 0), (0x6064, "i32", 0), (0x606C, "i32", 0),
-                                    (0x6071, "i16", 0), (0x6076, "u32", 1000), (0x6077, "i16", 0)):
+                                    (0x6071, "i16", 0), (0x6076, "u32", 1000), (0x6077, "i16", 0),
+                                    (0x6502, "u32", 0x208)):   # supported modes: profile, cyclic sync. torque
             add_var(index, typ, default)
     for kind, pdos in (("rpdo", node.rpdos), ("tpdo", node.tpdos)):
         for pdo in pdos:
@@ -454,6 +457,7 @@ class CanEmulator:
                 if cmd == cm.NMT_RESET_NODE:
                     dev.state = "switch on disabled" if dev.map.profile == "cia402" else "n/a"
                 self._network.send_message(0x700 + dev.map.node_id, [0])
+                dev.local.nmt.state = "PRE-OPERATIONAL"   # the library's slave stays INITIALISING otherwise
 
     def _on_rpdo(self, can_id: int, data: bytearray, ts: float) -> None:
         for dev in self._devices:

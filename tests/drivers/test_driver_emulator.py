@@ -119,8 +119,9 @@ def test_amplifier_fault_is_reported(channel):
 
 
 def test_no_device_on_the_bus_fails_to_open_with_a_message(channel):
-    drv = CanopenDriver(ARM, CanopenDriver.Options(channel=channel, sdo_timeout_s=0.05))
-    with pytest.raises(Exception, match="SDO write 0x6060"):
+    drv = CanopenDriver(ARM, CanopenDriver.Options(channel=channel, sdo_timeout_s=0.05, boot_timeout_s=0.2))
+    with pytest.raises(Exception, match=r"no boot-up message .* within 0.2 s of NMT reset communication from "
+                                        r"amplifier 'amplifier' \(id 1\), device 'daq' \(id 2\)"):
         drv.open()
     assert not drv.is_open
 

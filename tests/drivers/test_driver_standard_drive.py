@@ -1,0 +1,193 @@
+"""The ``canopen`` driver against CiA 402 drives written from the standard (``standard_drive.py``
+and its EDS, not our emulator), three of them for the SCARA on the virtual bus: bring-up to
+*operation enabled*, torque cycles, a fault (EMCY + statusword) ending the run, the fault reset,
+a restart; the bring-up's refusals in words; the heartbeat supervision."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import can
+import canopen
+import numpy as np
+import pytest
+
+from drivers.base import DriverError
+from drivers.canopen_map import default_map_path
+from drivers.registry import make_driver
+from plant.rig import load_rig
+from server.loop import FakeClock, LoopRunner
+from standard_drive import StandardDrive   # tests/drivers is on sys.path (no packages)
+
+#: what the driver commands: raw 100 in each drive's 0x6071 with the built-in SCARA scaling
+U = np.array([30.0, 10.0, 50.0])
+RAW = 100
+
+
+class _Push:
+    def step(self, y, r):
+        return U
+
+
+class Bench:
+    """Three standard drives (nodes 1-3) on a virtual channel, and a sniffer of every frame."""
+
+    def __init__(self, channel: str, overrides: dict[int, dict] | None = None):
+        overrides = overrides or {}
+        self.channel = channel
+        self.net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+        self.net.connect()
+        self.sniffer = can.Bus(interface="virtual", channel=channel)
+        self.drives = [StandardDrive(self.net, nid, **overrides.get(nid, {})) for nid in (1, 2, 3)]
+        self.rig = load_rig("chula2-default")
+
+    def driver(self, **options):
+        opts = {"channel": self.channel, "response_timeout_ms": 100, "sdo_timeout_s": 2, "heartbeat_ms": 100,
+                "boot_timeout_s": 5} | options
+        return make_driver("canopen", self.rig, opts)
+
+    def frames(self) -> list[can.Message]:
+        out = []
+        while (msg := self.sniffer.recv(0.0)) is not None:
+            out.append(msg)
+        return out
+
+    def close(self):
+        for d in self.drives:
+            d.power_off()
+        self.net.disconnect()
+        self.sniffer.shutdown()
+
+
+@pytest.fixture
+def bench(channel):
+    b = Bench(channel)
+    for d in b.drives:
+        d.power_on()
+    yield b
+    b.close()
+
+
+def _no_torque_unless_enabled(drive: StandardDrive) -> None:
+    bad = [a for a in drive.applied if a[3] != 0 and a[1] != "operation enabled"]
+    assert not bad, f"node {drive.id}: non-zero target torque applied outside operation enabled: {bad[:5]}"
+    assert all(int.from_bytes(v, "little") == 0 for i, _, v in drive.sdo_writes if i == 0x6071)
+
+
+def test_bring_up_cycles_fault_reset_restart(bench):
+    drives = bench.drives
+    drv = bench.driver()
+    events = []
+    with drv:
+        assert [d.state for d in drives] == ["operation enabled"] * 3 and [d.nmt for d in drives] == ["OPERATIONAL"] * 3
+        assert [d._mode() for d in drives] == [10, 10, 10]
+        ident = drv.identities["joint2"]
+        assert (ident["device_type"], ident["vendor_id"], ident["product_code"], ident["serial"]) == \
+            (0x00020192, 0x00A4B1AB, 0x402, 0x5E000002)
+        # the factory PDOs the mapping does not use are switched off (RPDO2, TPDO3 and TPDO4 were valid)
+        assert drv.identities["joint1"]["disabled_pdos"] == ["RPDO2 0x301", "TPDO3 0x381", "TPDO4 0x481"]
+        bench.frames()
+        r = LoopRunner(drv, _Push(), bench.rig.sampling.period, FakeClock(), rig=bench.rig,
+                       notify=lambda kind, payload: events.append((kind, payload)))
+        for _ in range(30):
+            assert r.run_once()
+        cyc = bench.frames()
+        cobs = {m.arbitration_id for m in cyc}
+        assert cobs - {0x80, 0x701, 0x702, 0x703} == {0x181, 0x281, 0x182, 0x282, 0x183, 0x283, 0x201, 0x202, 0x203}
+        assert all(d.torque == RAW for d in drives)          # what was commanded reaches 0x6071 at the SYNC
+        m = drv.read()
+        assert m.fresh and m.fault is None
+        assert m.y[0] > 0 and m.y[3] > 0 and m.y[5] > 0     # the motors turn the way they are pushed
+        assert m.y[3] == pytest.approx(drives[0].velocity * 1e-5)
+
+        # a fault: EMCY + statusword (fault reaction active, then fault) at a SYNC; the run ends
+        drives[1].fault(0x2310, at_sync=drives[1].syncs + 3)
+        deadline = time.monotonic() + 30
+        while r.run_once():
+            assert time.monotonic() < deadline, "the fault did not stop the run"
+        assert r.stop_reason == "error"
+        for part in ("'joint2'", "EMCY 0x2310 continuous over-current", "0x603F = 0x2310", "reset the fault"):
+            assert part in r.stop_detail
+    assert drives[1].state == "fault"
+    for d in drives:
+        _no_torque_unless_enabled(d)
+    emcy = [p["payload"] for k, p in events if k == "device" and p["kind"] == "emcy"]
+    assert [(e["node"], e["code"], e["register_words"]) for e in emcy] == [("joint2", 0x2310, ["generic", "current"])]
+
+    with pytest.raises(DriverError, match=r"'joint2' \(id 2\) is in the CiA 402 fault state: error code 0x603F = "
+                                          r"0x2310 \(continuous over-current\)"):
+        bench.driver().open()
+    out = bench.driver().reset_faults()
+    j2 = next(o for o in out if o["node"] == "joint2")
+    assert (j2["was"], j2["fault_code"], j2["now"], j2["cleared"]) == ("fault", 0x2310, "switch on disabled", True)
+    assert [e["code"] for e in j2["emcy"]] == [0]
+    assert [o["was"] for o in out if o["node"] != "joint2"] == ["ready to switch on"] * 2   # the close: shutdown (0x06)
+
+    with bench.driver() as drv:
+        assert all(drv.read().fault is None for _ in range(5))
+        assert [d.state for d in drives] == ["operation enabled"] * 3
+    for d in drives:
+        _no_torque_unless_enabled(d)
+
+
+@pytest.mark.parametrize("overrides,match", [
+    ({2: {"supported_modes": 0x188}},
+     r"'joint2' \(id 2\): 0x6502 supported drive modes = 0x00000188 lacks cyclic synchronous torque \(bit 9\)"),
+    ({3: {"device_type": 0x000F0191}},
+     r"'joint3' \(id 3\): 0x1000 device type = 0x000F0191 is profile 401 .* needs profile 402"),
+])
+def test_bring_up_refuses_a_drive_the_mapping_cannot_use(channel, overrides, match):
+    b = Bench(channel, overrides)
+    try:
+        for d in b.drives:
+            d.power_on()
+        with pytest.raises(DriverError, match=match):
+            b.driver().open()
+        assert all(d.state == "switch on disabled" for d in b.drives)   # nothing was enabled
+    finally:
+        b.close()
+
+
+def test_a_silent_node_is_named_at_boot(channel):
+    b = Bench(channel)
+    try:
+        for d in b.drives[:2]:
+            d.power_on()
+        b.drives[2].node.remove_network()      # node 3 unpowered: it neither boots nor answers
+        with pytest.raises(DriverError, match=r"no boot-up message .* within 0.5 s of NMT reset communication from "
+                                              r"amplifier 'joint3' \(id 3\)"):
+            b.driver(boot_timeout_s=0.5).open()
+    finally:
+        b.close()
+
+
+def test_an_sdo_abort_is_given_in_words(bench, tmp_path: Path):
+    text = default_map_path().read_text(encoding="utf-8").replace(
+        '{ object = 0x6076, subindex = 0, type = "u32", value = 100000 },',
+        '{ object = 0x6076, subindex = 0, type = "u32", value = 100000 },\n'
+        '  { object = 0x6077, subindex = 0, type = "i16", value = 1 },', 1)
+    (tmp_path / "map.toml").write_text(text, encoding="utf-8")
+    with pytest.raises(DriverError, match=r"amplifier 'joint2' \(id 2\): SDO write 0x6077:00 = 0x1 refused: abort "
+                                          r"0x06010002 attempt to write a read only object"):
+        bench.driver(map_file=str(tmp_path / "map.toml")).open()
+
+
+def _run_until_fault(drv, deadline_s=30.0):
+    deadline = time.monotonic() + deadline_s
+    while (m := drv.read()).fault is None:
+        assert time.monotonic() < deadline, "no fault"
+    return m.fault
+
+
+def test_heartbeat_supervision(bench):
+    with bench.driver(heartbeat_ms=50) as drv:
+        assert drv.read().fault is None
+        bench.drives[0].node.nmt.send_command(0x80)      # the drive drops to pre-operational by itself
+        fault = _run_until_fault(drv)
+        assert "amplifier 'joint1' (id 1): heartbeat says NMT pre-operational (0x7F)" in fault
+    with bench.driver(heartbeat_ms=50) as drv:
+        assert drv.read().fault is None
+        bench.drives[2].node.nmt.stop_heartbeat()        # a heartbeat that stops
+        fault = _run_until_fault(drv)
+        assert "amplifier 'joint3' (id 3): no heartbeat for" in fault and "0x1017 = 50 ms" in fault
