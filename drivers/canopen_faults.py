@@ -8,6 +8,7 @@ import struct
 import time
 from typing import Any, Callable, Sequence
 
+from drivers import canopen_bringup as cb
 from drivers import canopen_map as cm
 from drivers import emcy as em
 from drivers.base import DriverError
@@ -37,7 +38,7 @@ def sdo_upload(bus: Any, node_id: int, index: int, sub: int, timeout_s: float,
             other(msg)
             continue
         if d[0] == 0x80:
-            raise DriverError(f"{where} aborted (code 0x{struct.unpack_from('<I', d, 4)[0]:08X})")
+            raise DriverError(f"{where} refused: abort {cb.abort_words(struct.unpack_from('<I', d, 4)[0])}")
         if d[0] & 0xE0 != 0x40 or not d[0] & 0x02:
             raise DriverError(f"{where}: not an expedited answer (command 0x{d[0]:02X})")
         return bytes(d[4:8 - ((d[0] >> 2) & 3 if d[0] & 1 else 0)])

@@ -38,7 +38,8 @@ def test_expedited_answer_with_size_and_other_frames_passed_on():
 
 def test_abort_names_the_code():
     bus = ScriptedBus(frame(0x581, [0x80, 0x3F, 0x60, 0, 0x00, 0x00, 0x02, 0x06]))
-    with pytest.raises(DriverError, match=r"node 1: SDO read 0x603F:00 aborted \(code 0x06020000\)"):
+    with pytest.raises(DriverError, match=r"node 1: SDO read 0x603F:00 refused: abort 0x06020000 object does not "
+                                          r"exist in the object dictionary"):
         sdo_upload(bus, 1, 0x603F, 0, 1.0)
 
 
@@ -51,3 +52,15 @@ def test_segmented_answer_is_refused():
 def test_silence_is_an_error_naming_the_object():
     with pytest.raises(DriverError, match=r"node 3: SDO read 0x603F:00: no answer within 0.2 s"):
         sdo_upload(ScriptedBus(), 3, 0x603F, 0, 0.2)
+
+
+def test_abort_table_covers_the_librarys():
+    """Our CiA 301 table 22 has every abort code ``canopen.SdoAbortedError`` knows, with words of
+    its own; an unknown code says so."""
+    from canopen.sdo.exceptions import SdoAbortedError
+
+    from drivers.canopen_bringup import SDO_ABORTS, abort_words
+
+    assert set(SdoAbortedError.CODES) <= set(SDO_ABORTS)
+    assert abort_words(0x06090030) == "0x06090030 invalid value for parameter (download only)"
+    assert abort_words(0x12345678) == "0x12345678 not an abort code of CiA 301"
