@@ -8,12 +8,16 @@ is cleared, on COB-ID ``0x80 + node id``, 8 data bytes::
                3 temperature, 4 communication, 5 device profile, 7 manufacturer
     bytes 3-7  manufacturer-specific error field
 
-An error code 0x0000 ("error reset / no error") says the device's errors are
-cleared. The same code is held by a CiA 402 drive in 0x603F (error code) while
+An error code of the class 0x00xx ("error reset / no error", normally 0x0000)
+says the device's errors are cleared. The same code is held by a CiA 402 drive in 0x603F (error code) while
 it is in the *fault* state; :func:`describe` gives words for either.
 
 The classes follow ``canopen.emcy.EmcyError.DESCRIPTIONS`` (mask, value,
-words), refined by the specific codes a servo amplifier or a DAQ reports.
+words), refined by the specific codes a servo amplifier or a DAQ reports; where
+the library's class is narrower (0x50xx device hardware, 0x70xx additional
+modules) ours is CiA 402's whole group (0x5xxx, e.g. 0x5441 drive enable
+input; 0x7xxx, e.g. 0x7305 incremental sensor), which the library leaves
+without words (``tests/drivers/test_driver_emcy.py`` checks the agreement).
 Decoding never raises: a frame shorter than 3 bytes (not a valid EMCY) decodes
 with the missing bytes as zero and ``valid = False``.
 """
@@ -164,8 +168,9 @@ class Emcy:
 
     @property
     def reset(self) -> bool:
-        """True for 'error reset / no error' (code 0x0000): the device's errors are cleared."""
-        return self.code == 0
+        """True for the class 'error reset / no error' (CiA 301 table 21: codes 0x00xx, usually 0x0000):
+        the device's errors are cleared (as ``canopen.emcy.EmcyConsumer`` takes it)."""
+        return self.code & 0xFF00 == 0
 
     @property
     def words(self) -> str:

@@ -176,3 +176,63 @@ def test_reset_of_an_unknown_node_names_the_amplifiers(bench, channel):
     rig, _ = bench
     with pytest.raises(InputError, match=r"node = 'daq': not an amplifier.*amplifiers: amplifier"):
         _driver(rig, channel).reset_faults("daq")
+
+
+# --------------------------------------------------------------------------- against the canopen library
+def _our_class(code: int) -> str | None:
+    return next((words for mask, value, words in em.CLASSES if code & mask == value), None)
+
+
+def test_classes_agree_with_the_library_wherever_it_has_words():
+    """Every one of the 65536 codes: where ``canopen.emcy.EmcyError`` names a class, ours is the
+    same class; where it names none, ours names one only for CiA 402's groups (5xxx hardware, 7xxx
+    additional modules), and every code gets words."""
+    from canopen.emcy import EmcyError
+
+    left_to_us = set()
+    for code in range(0x10000):
+        theirs = EmcyError(code, 0, b"", 0.0).get_desc().lower()
+        ours = _our_class(code)
+        assert em.describe(code)
+        if theirs:
+            assert ours is not None and ours.startswith(theirs), f"0x{code:04X}: ours {ours!r}, theirs {theirs!r}"
+        elif ours is not None:
+            left_to_us.add((code >> 12, ours))
+    assert left_to_us == {(0x5, "device hardware"), (0x7, "additional modules")}
+
+
+@given(st.binary(min_size=8, max_size=8))
+def test_decode_and_reset_as_the_library_consumer(data):
+    """The library's EMCY consumer on the same frame: code, register and vendor bytes, and whether
+    it clears the node's active errors (class 00xx: error reset)."""
+    from canopen.emcy import EmcyConsumer
+
+    c = EmcyConsumer()
+    c.on_emcy(0x81, bytes.fromhex("1023030000000000"), 0.0)    # an active error first
+    c.on_emcy(0x81, data, 1.0)
+    theirs, ours = c.log[-1], em.decode(data)
+    assert (ours.code, ours.register, ours.vendor) == (theirs.code, theirs.register, theirs.data)
+    assert ours.reset == (c.active == [])
+
+
+def test_the_library_producer_frames_decode(channel):
+    """Frames sent by ``LocalNode.emcy`` (the library's EMCY producer) decode to what was sent."""
+    import can
+    import canopen
+
+    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    rx = can.Bus(interface="virtual", channel=channel)
+    try:
+        node = canopen.LocalNode(5, canopen.ObjectDictionary())
+        net.add_node(node)
+        node.emcy.send(0x3210, 0x05, b"\x01\x02\x03\x04\x05")
+        node.emcy.reset()
+        got = [rx.recv(5.0), rx.recv(5.0)]
+        assert [m.arbitration_id for m in got] == [em.EMCY_BASE + 5] * 2
+        e, r = em.decode(got[0].data), em.decode(got[1].data)
+        assert (e.code, e.register, e.vendor, e.words, e.reset) == (0x3210, 5, b"\x01\x02\x03\x04\x05",
+                                                                    "DC-link over-voltage", False)
+        assert r.reset and r.code == 0
+    finally:
+        net.disconnect() if net.bus is not None else None
+        rx.shutdown()
