@@ -11,13 +11,16 @@ Per loop cycle (the server is the SYNC producer)::
 
 The cyclic frames go straight through the python-can bus, packed by the pure
 codec :mod:`drivers.canopen_map` into preallocated buffers; the ``canopen``
-package does the acyclic work at open and close (NMT, SDO configuration of
-the mode of operation and the PDO parameters, the CiA 402 enable sequence).
+package does the acyclic work at open (:mod:`drivers.canopen_bringup`: NMT
+reset and boot-up, 0x1000/0x1018/0x6502 checks, the mode 0x6060/0x6061, the
+PDO parameters, the heartbeat 0x1017, the CiA 402 enable sequence) and close.
 
 Watchdog input: a node whose TPDOs do not arrive for a SYNC, or a failed send
 (bus-off, no buffer space), makes the measurement ``fresh = False``; the loop
 stops with ``driver-timeout`` after ``loop.watchdog_cycles`` such cycles in a
-row. An amplifier reporting the CiA 402 *fault* state sets ``fault``.
+row. An amplifier reporting the CiA 402 *fault* state sets ``fault``, as does
+a fault EMCY, and a node whose heartbeat leaves NMT operational or stops for
+5 producer times (``heartbeat_ms``).
 
 The mapping and scaling are read from ``map_file`` (default:
 ``drivers/canopen_map.toml``); docs/canopen.md documents the wiring. Any
