@@ -191,3 +191,19 @@ def test_heartbeat_supervision(bench):
         bench.drives[2].node.nmt.stop_heartbeat()        # a heartbeat that stops
         fault = _run_until_fault(drv)
         assert "amplifier 'joint3' (id 3): no heartbeat for" in fault and "0x1017 = 50 ms" in fault
+
+
+def test_identity_expected_by_the_mapping(bench, tmp_path: Path):
+    """``vendor_id``/``product_code`` of a node are compared with 0x1018:01/02; a mismatch names both."""
+    base = default_map_path().read_text(encoding="utf-8")
+    ok = base.replace("[scara.nodes.joint1]\nnode_id = 1\n",
+                      "[scara.nodes.joint1]\nnode_id = 1\nvendor_id = 0x00A4B1AB\nproduct_code = 0x402\n", 1)
+    wrong = ok.replace("product_code = 0x402", "product_code = 0x403", 1)
+    assert ok != base
+    (tmp_path / "ok.toml").write_text(ok, encoding="utf-8")
+    (tmp_path / "wrong.toml").write_text(wrong, encoding="utf-8")
+    with bench.driver(map_file=str(tmp_path / "ok.toml")) as drv:
+        assert drv.read().fault is None
+    with pytest.raises(DriverError, match=r"amplifier 'joint1' \(id 1\): 0x1018:02 product code = 0x00000402; the "
+                                          r"mapping expects 0x00000403"):
+        bench.driver(map_file=str(tmp_path / "wrong.toml")).open()
