@@ -13,7 +13,8 @@ The order follows the CiA 302-2 boot-up of a slave, then CiA 402 device control:
    supported drive modes must hold the mode's bit (mode m is bit m − 1: profile torque 4 bit 3,
    cyclic synchronous torque 10 bit 9), 0x6060 is written and 0x6061 must show it
    (:func:`set_mode`);
-4. the node's ``sdo`` list, the SYNC counter 0x1019, and with ``configure_pdos`` every mapped
+4. the node's ``sdo`` list, the SYNC counter 0x1019, the SYNC COB-ID 0x1005 (the mapping's, as a
+   consumer), and with ``configure_pdos`` every mapped
    PDO (CiA 301 §7.4.8: disable, clear, map, count, enable) while every other PDO the node has
    is disabled (bit 31 of its COB-ID): a drive's factory TPDOs would otherwise load the bus
    (:func:`configure_pdos`);
@@ -246,6 +247,14 @@ def configure_pdos(sdo: Sdo, nd: cm.NodeMap) -> list[str]:
     return disabled
 
 
+def sync_consumer(sdo: Sdo, nd: cm.NodeMap, cob_id: int) -> None:
+    """0x1005 COB-ID SYNC (CiA 301 §7.5.2.6): the node must consume the mapping's SYNC COB-ID and
+    not generate SYNCs itself (bit 30); a node without 0x1005 is left alone."""
+    v = sdo.exists(0x1005, 0, "u32")
+    if v is not None and (v & 0x7FF != cob_id or v & 0x40000000):
+        sdo.write(0x1005, 0, "u32", cob_id)
+
+
 def enable(sdo: Sdo, nd: cm.NodeMap, timeout_s: float) -> None:
     """CiA 402 shutdown → switch on → enable operation, each state confirmed by the statusword."""
     for cw, want in ((cm.CW_SHUTDOWN, "ready to switch on"), (cm.CW_SWITCH_ON, "switched on"),
@@ -254,8 +263,10 @@ def enable(sdo: Sdo, nd: cm.NodeMap, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s
         while (got := cm.statusword_state(sw := sdo.read(0x6041, 0, "u16"))) != want:
             if time.monotonic() > deadline:
+                local = "" if sw & 0x0200 else (": statusword bit 9 (remote) is 0, the drive ignores the controlword "
+                                                 "while under local control; switch it to fieldbus control")
                 raise DriverError(f"canopen: {who(nd)} is {got!r} (0x6041 statusword = 0x{sw:04X}) after controlword "
-                                  f"0x{cw:04X}; expected {want!r}")
+                                  f"0x{cw:04X}; expected {want!r}{local}")
             time.sleep(0.002)
 
 
@@ -289,6 +300,7 @@ def bring_up(net: Any, m: cm.CanMap, *, sdo_timeout_s: float, boot_timeout_s: fl
             except DriverError as exc:
                 raise DriverError(f"{exc}. A device without the SYNC counter object 0x1019: set [sync] counter = 0 "
                                   "in the mapping file") from exc
+        sync_consumer(sdo, nd, m.sync_cob_id)
         info["disabled_pdos"] = configure_pdos(sdo, nd) if m.configure_pdos else []
         if heartbeat_ms:
             sdo.write(0x1017, 0, "u16", heartbeat_ms)

@@ -37,6 +37,7 @@ class Bench:
         overrides = overrides or {}
         self.channel = channel
         self.net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+        self.net.NOTIFIER_CYCLE = 0.05   # a quick stop of its notifier thread
         self.net.connect()
         self.sniffer = can.Bus(interface="virtual", channel=channel)
         self.drives = [StandardDrive(self.net, nid, **overrides.get(nid, {})) for nid in (1, 2, 3)]
@@ -207,3 +208,13 @@ def test_identity_expected_by_the_mapping(bench, tmp_path: Path):
     with pytest.raises(DriverError, match=r"amplifier 'joint1' \(id 1\): 0x1018:02 product code = 0x00000402; the "
                                           r"mapping expects 0x00000403"):
         bench.driver(map_file=str(tmp_path / "wrong.toml")).open()
+
+
+def test_a_sync_cob_id_of_the_mapping_reaches_0x1005(bench, tmp_path: Path):
+    """A SYNC on another COB-ID than the default 0x080: the drives are told by 0x1005 (else they
+    would never hear a SYNC, and no TPDO would answer)."""
+    text = default_map_path().read_text(encoding="utf-8").replace("cob_id = 0x080", "cob_id = 0x090", 1)
+    (tmp_path / "map.toml").write_text(text, encoding="utf-8")
+    with bench.driver(map_file=str(tmp_path / "map.toml")) as drv:
+        assert all(drv.read().fresh for _ in range(5))
+        assert [d.raw(0x1005) for d in bench.drives] == [0x090] * 3

@@ -77,9 +77,9 @@ def test_driver_that_cannot_open_reports_failed(channel):
     ring = rb.TickRing.create(len(telemetry.names("flexible_arm")), 1024)
     proc = LoopProcess()
     try:
-        proc.send(spec(ring, "canopen", {"channel": channel, "sdo_timeout_s": 0.05}))
+        proc.send(spec(ring, "canopen", {"channel": channel, "sdo_timeout_s": 0.05, "boot_timeout_s": 0.2}))
         failed = wait_event(proc, "failed")
-        assert "SDO" in failed["error"]
+        assert "no boot-up message" in failed["error"]
         assert ring.ints[rb.I_STATE] == rb.STATES.index("failed")
     finally:
         proc.close()
