@@ -14,9 +14,9 @@ The order follows the CiA 302-2 boot-up of a slave, then CiA 402 device control:
    cyclic synchronous torque 10 bit 9), 0x6060 is written and 0x6061 must show it
    (:func:`set_mode`);
 4. the node's ``sdo`` list, the SYNC counter 0x1019, the SYNC COB-ID 0x1005 (the mapping's, as a
-   consumer), and with ``configure_pdos`` every mapped
-   PDO (CiA 301 §7.4.8: disable, clear, map, count, enable) while every other PDO the node has
-   is disabled (bit 31 of its COB-ID): a drive's factory TPDOs would otherwise load the bus
+   consumer), and with ``configure_pdos`` every mapped PDO (CiA 301 §7.4.8: disable under its
+   old COB-ID, set the new one, clear, map, count, enable) while every other PDO the node has is
+   disabled (bit 31 of its COB-ID): a drive's factory TPDOs would otherwise load the bus
    (:func:`configure_pdos`);
 5. the heartbeat producer time 0x1017 (the driver consumes it, :mod:`drivers.canopen`);
 6. NMT *start*, then per amplifier controlword 0x06 → 0x07 → 0x0F, the statusword checked
@@ -105,12 +105,17 @@ class Sdo:
         return DriverError(f"canopen: {who(self.nd)}: SDO {what} failed ({exc}); check wiring, bit rate and "
                            "node id")
 
+    @staticmethod
+    def _unpack(data: bytes, typ: str) -> int:
+        code, bits = cm.TYPES[typ][:2]
+        return struct.unpack_from("<" + code, bytes(data).ljust(bits // 8, b"\0"))[0]
+
     def read(self, index: int, sub: int, typ: str) -> int:
         try:
             data = self.remote.sdo.upload(index, sub)
         except Exception as exc:
             raise self._error(f"read 0x{index:04X}:{sub:02X}", exc) from exc
-        return struct.unpack_from("<" + cm.TYPES[typ][0], bytes(data).ljust(cm.TYPES[typ][1] // 8, b"\0"))[0]
+        return self._unpack(data, typ)
 
     def write(self, index: int, sub: int, typ: str, value: int) -> None:
         try:
@@ -119,14 +124,14 @@ class Sdo:
             raise self._error(f"write 0x{index:04X}:{sub:02X} = 0x{value & 0xFFFFFFFF:X}", exc) from exc
 
     def exists(self, index: int, sub: int, typ: str) -> int | None:
-        """The value, or None when the node answers that the object does not exist."""
+        """The value, or None when the node answers that the object (or sub-index) does not exist."""
         try:
-            return self.read(index, sub, typ)
-        except DriverError as exc:
-            if isinstance(exc.__cause__, Exception) and getattr(exc.__cause__, "code", None) in (0x06020000,
-                                                                                                  0x06090011):
+            data = self.remote.sdo.upload(index, sub)
+        except Exception as exc:
+            if getattr(exc, "code", None) in (0x06020000, 0x06090011):
                 return None
-            raise
+            raise self._error(f"read 0x{index:04X}:{sub:02X}", exc) from exc
+        return self._unpack(data, typ)
 
 
 def boot(net: Any, nodes: list[cm.NodeMap], timeout_s: float) -> None:
@@ -237,7 +242,11 @@ def configure_pdos(sdo: Sdo, nd: cm.NodeMap) -> list[str]:
                 disabled.append(f"{kind}{n} 0x{cob & 0x7FF:03X}")
         for p in pdos:
             k = p.number - 1
-            sdo.write(comm + k, 1, "u32", 0x80000000 | p.cob_id)
+            cur = sdo.read(comm + k, 1, "u32")
+            if not cur & 0x80000000:     # CiA 301: bits 0-29 may not change while the PDO is valid
+                sdo.write(comm + k, 1, "u32", cur | 0x80000000)
+            if cur & 0x7FF != p.cob_id:
+                sdo.write(comm + k, 1, "u32", 0x80000000 | p.cob_id)
             sdo.write(comm + k, 2, "u8", 1)
             sdo.write(mapping + k, 0, "u8", 0)
             for j, mv in enumerate(p.mapping_values(), start=1):

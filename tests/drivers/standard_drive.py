@@ -219,8 +219,8 @@ class StandardDrive:
     def _check_comm(self, index, sub, value) -> None:
         if sub == 1:
             old = self.raw(index, 1)
-            if value & 0x20000000 or (not old & VALID and not value & VALID and (old ^ value) & 0x7FF):
-                raise SdoAbortedError(VALUE_RANGE)   # 29-bit ids unsupported; an id changes only while not valid
+            if value & 0x20000000 or (not old & VALID and (old ^ value) & 0x7FF):
+                raise SdoAbortedError(VALUE_RANGE)   # 29-bit ids unsupported; bits 0-29 may not change while valid
         elif sub == 2:
             if not (value <= 240 or value in (254, 255)):
                 raise SdoAbortedError(VALUE_RANGE)   # no RTR-only transmission (252, 253) here

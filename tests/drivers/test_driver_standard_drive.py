@@ -218,3 +218,20 @@ def test_a_sync_cob_id_of_the_mapping_reaches_0x1005(bench, tmp_path: Path):
     with bench.driver(map_file=str(tmp_path / "map.toml")) as drv:
         assert all(drv.read().fresh for _ in range(5))
         assert [d.raw(0x1005) for d in bench.drives] == [0x090] * 3
+
+
+def test_pdos_moved_to_other_cob_ids(bench, tmp_path: Path):
+    """A mapping whose TPDO2 of joint1 sits on 0x381 (the factory TPDO3's): the drive refuses a COB-ID
+    change while a PDO is valid (CiA 301: bits 0-29 fixed while bit 31 is 0), so the driver first
+    invalidates the PDO under its old COB-ID, and frees 0x381 by disabling TPDO3 before."""
+    text = default_map_path().read_text(encoding="utf-8")
+    assert text.count("cob_id = 0x281\n") == 2        # arm and SCARA
+    head, tail = text.split("[scara.nodes.joint1]", 1)
+    (tmp_path / "map.toml").write_text(head + "[scara.nodes.joint1]" + tail.replace("cob_id = 0x281", "cob_id = 0x381", 1),
+                                       encoding="utf-8")
+    with bench.driver(map_file=str(tmp_path / "map.toml")) as drv:
+        bench.frames()
+        assert all(drv.read().fresh for _ in range(5))
+        cobs = {m.arbitration_id for m in bench.frames()}
+        assert 0x381 in cobs and 0x281 not in cobs
+        assert bench.drives[0].raw(0x1801, 1) == 0x381 and bench.drives[0].raw(0x1802, 1) & 0x80000000
