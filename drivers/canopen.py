@@ -20,7 +20,7 @@ Watchdog input: a node whose TPDOs do not arrive for a SYNC, or a failed send
 stops with ``driver-timeout`` after ``loop.watchdog_cycles`` such cycles in a
 row. An amplifier reporting the CiA 402 *fault* state sets ``fault``, as does
 a fault EMCY, and a node whose heartbeat leaves NMT operational or stops for
-5 producer times (``heartbeat_ms``).
+``heartbeat_timeout_ms``.
 
 The mapping and scaling are read from ``map_file`` (default:
 ``drivers/canopen_map.toml``); docs/canopen.md documents the wiring. Any
@@ -40,7 +40,7 @@ import time
 from typing import Any
 
 import numpy as np
-from pydantic import Field, field_validator
+from pydantic import Field, field_validator, model_validator
 
 from drivers import canopen_bringup as cb
 from drivers import canopen_faults as cf
@@ -92,8 +92,10 @@ class CanopenOptions(DriverOptions):
     boot_timeout_s: float = Field(5.0, gt=0, le=60, description="each node's boot-up message must follow the NMT "
                                   "reset communication within this")
     heartbeat_ms: int = Field(100, ge=0, le=10000, description="heartbeat producer time written to each node's "
-                              "0x1017, ms; the driver supervises it (a node silent for 5 such times, or one whose "
-                              "heartbeat leaves NMT operational, is a fault). 0: no heartbeat")
+                              "0x1017, ms; the driver supervises it: a node whose heartbeat leaves NMT operational, or "
+                              "that sends none for heartbeat_timeout_ms, is a fault. 0: no heartbeat")
+    heartbeat_timeout_ms: int = Field(1000, gt=0, le=60000, description="heartbeat consumer time, ms (at least twice "
+                                      "heartbeat_ms; generous because the cycle's TPDOs already show a dead node)")
     emulator: EmulatorOptions | None = Field(None, description="start the device emulator in a process of its own "
                                                                "(interface and channel are then not used)")
 
@@ -105,6 +107,14 @@ class CanopenOptions(DriverOptions):
         if v not in can.VALID_INTERFACES:
             raise ValueError(f"unknown python-can interface; known: {', '.join(sorted(can.VALID_INTERFACES))}")
         return v
+
+    @model_validator(mode="after")
+    def _consumer_after_producer(self) -> "CanopenOptions":
+        if self.heartbeat_ms and self.heartbeat_timeout_ms < 2 * self.heartbeat_ms:
+            raise ValueError(f"heartbeat_timeout_ms = {self.heartbeat_timeout_ms}: must be at least twice "
+                             f"heartbeat_ms = {self.heartbeat_ms} (a consumer time shorter than two producer "
+                             "periods fires on one late heartbeat)")
+        return self
 
 
 def _bus_config(o: CanopenOptions) -> dict[str, Any]:
@@ -228,6 +238,7 @@ class CanopenDriver(Driver):
         # heartbeats sent before NMT start (pre-operational) may still be queued: supervision starts here
         self._hb_last = [time.monotonic()] * len(self._hb_last)
         self._hb_fault.clear()
+        self._left.clear()          # the anchor's first read saw statuswords not yet received (0)
 
     def _build_cyclic(self, m: cm.CanMap) -> None:
         import can
@@ -256,7 +267,7 @@ class CanopenDriver(Driver):
         self._vals = np.zeros(self._ny + len(aux))
         self._aux = aux
         self._m = Measurement(self._vals[:self._ny])
-        self._status_slots = [(nd.name, aux.get(f"{nd.name}.statusword", -1)) for nd in m.nodes
+        self._status_slots = [(ni, nd.name, aux.get(f"{nd.name}.statusword", -1)) for ni, nd in enumerate(m.nodes)
                               if nd.profile == "cia402"]
         self._node_missed = [0] * len(m.nodes)
         self._node_age = [0] * len(m.nodes)
@@ -267,10 +278,10 @@ class CanopenDriver(Driver):
         self._emcy_fault: dict[int, str] = {}
         self._emcy_count = 0
         #: heartbeat COB-ID → node index; per node the last heartbeat's time and, while its NMT state
-        #: is not operational, the fault text (consumer time: 5 producer times, 0x1017)
+        #: is not operational, the fault text (consumer time heartbeat_timeout_ms)
         hb = self.options.heartbeat_ms
         self._hb_cob = {0x700 + nd.node_id: ni for ni, nd in enumerate(m.nodes)} if hb else {}
-        self._hb_timeout = 5 * hb / 1000.0
+        self._hb_timeout = self.options.heartbeat_timeout_ms / 1000.0
         self._hb_last = [time.monotonic()] * len(m.nodes)
         self._hb_fault: dict[int, str] = {}
         #: the SYNC; with a counter (0x1019 = N) its one data byte counts 1, 2 … N, 1 … (CiA 301 §7.2.5)
@@ -281,24 +292,31 @@ class CanopenDriver(Driver):
         #: per TPDO, the slot of its sync_counter entry (the counter of the SYNC it answers), or −1
         self._cslot = [next((sl for e, sl in zip(p.entries, slots) if e.signal == "sync_counter"), -1)
                        for (p, slots, _, _) in sorted(self._tpdo.values(), key=lambda h: h[2])]
-        self._rpdo = []             # (message, pdo, sources)
+        self._rpdo = []             # (message, pdo, sources, node index)
         u_index = {s: j for j, s in enumerate(inputs)}
-        for nd in m.nodes:
+        for ni, nd in enumerate(m.nodes):
             for p in nd.rpdos:
                 msg = can.Message(arbitration_id=p.cob_id, data=bytearray(p.size), is_extended_id=False)
                 src = [(-1, e) if e.signal == "controlword" else (u_index.get(e.signal, -2), e) for e in p.entries]
-                self._rpdo.append((msg, p, src))
-        self._raws = [[0] * len(p.entries) for _, p, _ in self._rpdo]
+                self._rpdo.append((msg, p, src, ni))
+        self._raws = [[0] * len(p.entries) for _, p, _, _ in self._rpdo]
+        #: amplifiers that left operation enabled in this run (node index → the state they went to):
+        #: never re-enabled before the next open (a drive in quick stop active with option code 5-8
+        #: would take controlword 0x0F as transition 16 back to operation enabled)
+        self._left: dict[int, str] = {}
         self._zero_u = np.zeros(len(inputs))
         period = self.rig.sampling.period
         to = self.options.response_timeout_ms
         self._timeout = to / 1000.0 if to is not None else 0.7 * period
 
     def _send_rpdos(self, u: np.ndarray, controlword: int) -> None:
-        bus = self._bus
-        for (msg, pdo, src), raws in zip(self._rpdo, self._raws):
+        """Every RPDO with ``u`` and ``controlword``; an amplifier that left operation enabled
+        gets controlword 0x00 (disable voltage) instead."""
+        bus, left = self._bus, self._left
+        for (msg, pdo, src, ni), raws in zip(self._rpdo, self._raws):
+            cw = cm.CW_DISABLE_VOLTAGE if ni in left else controlword
             for i, (j, e) in enumerate(src):
-                raws[i] = controlword if j == -1 else (e.to_raw(float(u[j])) if j >= 0 else 0)
+                raws[i] = cw if j == -1 else (e.to_raw(float(u[j])) if j >= 0 else 0)
             pdo.encode_raw(raws, msg.data)
             bus.send(msg)
 
@@ -489,7 +507,7 @@ class CanopenDriver(Driver):
                 self._node_missed[ni] = 0
             self._state = "open"
         m.fault = self._length_fault
-        for name, sl in self._status_slots:
+        for ni, name, sl in self._status_slots:
             if sl < 0:
                 continue
             sw = int(self._vals[sl])
@@ -497,9 +515,15 @@ class CanopenDriver(Driver):
             if st == "fault":
                 m.fault = f"amplifier {name!r} reports the CiA 402 fault state (statusword 0x{sw:04X})"
                 self._state = "fault"
+                self._left.setdefault(ni, st)
             elif st != "operation enabled":   # STO lost, quick stop, disabled by its own input: no torque follows
                 m.fault = (f"amplifier {name!r} left operation enabled: it is {st!r} (statusword 0x{sw:04X}); "
                            "the command is stopped")
+                self._state = "fault"
+                self._left.setdefault(ni, st)
+            elif ni in self._left:
+                m.fault = (f"amplifier {name!r} left operation enabled in this run ({self._left[ni]!r}); it is not "
+                           "re-enabled before the next start")
                 self._state = "fault"
         if self._emcy_fault:
             emcy = "; ".join(self._emcy_fault.values())

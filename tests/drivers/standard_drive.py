@@ -18,8 +18,9 @@ firmware does on top:
   timer (0x18xx sub 5); an RPDO shorter than its mapping is refused with EMCY 0x8210.
 * The CiA 402 state machine, from the state table of CiA 402-2 §7.3 (transitions 0-16, the
   controlword commands of table 31, the statusword of table 30 with bits 4 *voltage enabled*,
-  5 *quick stop* and 9 *remote* as a drive sets them); quick stop option code 2 (transition 12
-  when the quick stop has ended, here at the next SYNC).
+  5 *quick stop* and 9 *remote* as a drive sets them); quick stop option code 0x605A: 0-4
+  end in *switch on disabled* when the stop has ended (transition 12, here at the next SYNC),
+  5-8 stay in *quick stop active*, from where *enable operation* is transition 16.
 * Faults: :meth:`StandardDrive.fault` is transition 13 (fault reaction active: torque off, EMCY
   with the error code, 0x603F and 0x1001 set), the next SYNC transition 14 (fault); a rising
   edge of controlword bit 7 in *fault* is transition 15 and sends the error-reset EMCY.
@@ -28,7 +29,7 @@ firmware does on top:
   cyclic synchronous torque (10). A rigid motor: velocity += torque, position += velocity / 100
   (raw units) per SYNC.
 
-Everything the drive received and sent is logged for the test (:attr:`applied`,
+What the drive received is logged for the test (:attr:`received`, :attr:`applied`,
 :attr:`sdo_writes`), and changes notify :attr:`changed` so tests wait for events.
 """
 
@@ -86,6 +87,7 @@ TRANSITIONS = {
     ("operation enabled", "disable voltage"): ("switch on disabled", "9"),
     ("operation enabled", "quick stop"): ("quick stop active", "11"),
     ("quick stop active", "disable voltage"): ("switch on disabled", "12"),
+    ("quick stop active", "enable operation"): ("operation enabled", "16"),   # quick stop option code 5-8 only
 }
 
 TORQUE_MODES = (4, 10)
@@ -120,9 +122,12 @@ class StandardDrive:
         self._timers: list = []
         self._sync_cob = None
         self._dirty = False                       # a PDO parameter written while operational
-        self._fault_at: dict[int, int] = {}       # SYNC number → error code
+        self._fault_at: dict[int, int] = {}       # SYNC number → error code (−1 enable input drops, −2 quick stop)
         #: (SYNC, state when applied, controlword, target torque) of every RPDO applied
         self.applied: list[tuple[int, str, int, int]] = []
+        #: (SYNC, state, NMT state, COB-ID, {object index: value}) of every frame on an RPDO COB-ID,
+        #: as it arrived (also those ignored outside NMT operational)
+        self.received: list[tuple[int, str, str, int, dict[int, int]]] = []
         #: (index, sub, value bytes) of every accepted SDO write
         self.sdo_writes: list[tuple[int, int, bytes]] = []
         self.node.add_read_callback(self._on_read)
@@ -264,7 +269,7 @@ class StandardDrive:
                 self.node.emcy.reset()
             return
         nxt = TRANSITIONS.get((self.state, command(cw)))
-        if nxt is not None:
+        if nxt is not None and not (nxt[1] == "16" and not 5 <= self.raw(0x605A) <= 8):
             self.state = nxt[0]
 
     def fault(self, code: int, at_sync: int | None = None) -> None:
@@ -274,6 +279,19 @@ class StandardDrive:
                 self._fault_at[at_sync] = code
                 return
             self._go_fault(code)
+
+    def lose_enable(self, at_sync: int) -> None:
+        """At SYNC number ``at_sync`` the drive's own enable input (e.g. safe torque off) drops:
+        voltage off, *switch on disabled* without a controlword, no fault."""
+        with self.lock:
+            self._fault_at[at_sync] = -1
+
+    def quick_stop_input(self, at_sync: int) -> None:
+        """At SYNC number ``at_sync`` the drive's own quick-stop input acts: transition 11 without a
+        controlword; with quick stop option code 0x605A = 5-8 the drive stays in *quick stop
+        active*, where controlword *enable operation* is transition 16 (back to operation enabled)."""
+        with self.lock:
+            self._fault_at[at_sync] = -2
 
     def _go_fault(self, code: int) -> None:
         self.state, self.error_code, self.torque = "fault reaction active", code, 0
@@ -327,10 +345,17 @@ class StandardDrive:
     def _on_rpdo(self, can_id, data, ts) -> None:
         with self.lock:
             lay = self._rpdos.get(can_id)
-            if lay is None or self.nmt != "OPERATIONAL":
+            if lay is None:
                 return
             if len(data) < sum(len(od) for _, _, od in lay[2]) // 8:
                 self.node.emcy.send(0x8210, 0x11)           # PDO not processed due to length error
+                return
+            values, off = {}, 0
+            for index, _, od in lay[2]:
+                values[index] = od.decode_raw(bytes(data[off:off + len(od) // 8]))
+                off += len(od) // 8
+            self.received.append((self.syncs, self.state, self.nmt, can_id, values))
+            if self.nmt != "OPERATIONAL":
                 return
             if lay[1] <= 240:
                 self._pending[can_id] = bytes(data)
@@ -363,12 +388,16 @@ class StandardDrive:
                 self._apply(self._rpdos[cob], self._pending[cob])
             self._pending = {}
             code = self._fault_at.pop(self.syncs, None)
-            if code is not None:
+            if code == -1:
+                self.state = "switch on disabled"
+            elif code == -2:
+                self.state = "quick stop active"
+            elif code is not None:
                 self._go_fault(code)
             elif self.state == "fault reaction active":
                 self.state = "fault"                        # transition 14: the reaction has ended
-            elif self.state == "quick stop active":
-                self.state = "switch on disabled"           # transition 12 (quick stop option code 2)
+            elif self.state == "quick stop active" and not 5 <= self.raw(0x605A) <= 8:
+                self.state = "switch on disabled"           # transition 12: the quick stop has ended
             on = self.state == "operation enabled" and self._mode() in TORQUE_MODES
             self.torque = self._target if on else 0
             self.velocity += self.torque

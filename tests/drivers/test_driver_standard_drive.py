@@ -71,6 +71,11 @@ def bench(channel):
 
 
 def _no_torque_unless_enabled(drive: StandardDrive) -> None:
+    """No frame with a non-zero 0x6071 ever reached the drive outside operation enabled (as it
+    arrived, by RPDO, and by SDO), and none was applied."""
+    sent = [r for r in drive.received if r[4].get(0x6071, 0) != 0 and r[1] != "operation enabled"]
+    assert not sent, f"node {drive.id}: non-zero target torque sent outside operation enabled: {sent[:5]}"
+    assert any(r[4].get(0x6071, 0) != 0 for r in drive.received)    # the check had something to check
     bad = [a for a in drive.applied if a[3] != 0 and a[1] != "operation enabled"]
     assert not bad, f"node {drive.id}: non-zero target torque applied outside operation enabled: {bad[:5]}"
     assert all(int.from_bytes(v, "little") == 0 for i, _, v in drive.sdo_writes if i == 0x6071)
@@ -187,7 +192,7 @@ def test_heartbeat_supervision(bench):
         bench.drives[0].node.nmt.send_command(0x80)      # the drive drops to pre-operational by itself
         fault = _run_until_fault(drv)
         assert "amplifier 'joint1' (id 1): heartbeat says NMT pre-operational (0x7F)" in fault
-    with bench.driver(heartbeat_ms=50) as drv:
+    with bench.driver(heartbeat_ms=50, heartbeat_timeout_ms=250) as drv:
         assert drv.read().fault is None
         bench.drives[2].node.nmt.stop_heartbeat()        # a heartbeat that stops
         fault = _run_until_fault(drv)
@@ -235,3 +240,69 @@ def test_pdos_moved_to_other_cob_ids(bench, tmp_path: Path):
         cobs = {m.arbitration_id for m in bench.frames()}
         assert 0x381 in cobs and 0x281 not in cobs
         assert bench.drives[0].raw(0x1801, 1) == 0x381 and bench.drives[0].raw(0x1802, 1) & 0x80000000
+
+
+@pytest.mark.parametrize("event", ["fault", "enable lost"])
+def test_the_driver_itself_sends_no_torque_to_a_drive_not_enabled(bench, event):
+    """Without the loop's interlocks: the driver is asked for torque every cycle, before and after
+    a drive leaves operation enabled (a fault, or its own enable input dropping at a SYNC); what
+    reaches the drives outside operation enabled is zero."""
+    from drivers.base import Command
+
+    drv = bench.driver()
+    with drv:
+        for _ in range(5):
+            drv.read()
+            drv.write(Command(U))
+        d = bench.drives[2]
+        if event == "fault":
+            d.fault(0x7121, at_sync=d.syncs + 2)
+        else:
+            d.lose_enable(at_sync=d.syncs + 2)
+        faults = 0
+        deadline = time.monotonic() + 30
+        while faults < 5:                       # keep asking for torque for 5 cycles after the fault is seen
+            assert time.monotonic() < deadline
+            faults += drv.read().fault is not None
+            drv.write(Command(U))
+        assert d.state == ("fault" if event == "fault" else "switch on disabled")
+        assert [x.state for x in bench.drives[:2]] == ["operation enabled"] * 2
+    for x in bench.drives:
+        _no_torque_unless_enabled(x)
+
+
+def test_a_drive_that_left_operation_enabled_is_not_re_enabled(bench):
+    """A drive whose own quick-stop input acts, with quick stop option code 0x605A = 6 (it stays in
+    quick stop active, where controlword 0x0F is transition 16 back to operation enabled): the driver
+    keeps reporting the fault and never re-enables it (it sends disable voltage, 0x00, to that drive
+    alone), so no torque follows even when asked for it every cycle."""
+    from drivers.base import Command
+
+    d = bench.drives[0]
+    d.node.data_store.setdefault(0x605A, {})[0] = (6).to_bytes(2, "little")   # an application object: kept
+    with bench.driver() as drv:
+        for _ in range(5):
+            drv.read()
+            drv.write(Command(U))
+        d.quick_stop_input(at_sync=d.syncs + 2)
+        seen = 0
+        deadline = time.monotonic() + 30
+        while seen < 10:
+            assert time.monotonic() < deadline
+            m = drv.read()
+            drv.write(Command(U))
+            if m.fault is not None:
+                seen += 1
+                assert "'joint1'" in m.fault
+        assert d.state != "operation enabled"
+        assert drv.read().fault is not None
+    for x in bench.drives:
+        _no_torque_unless_enabled(x)
+
+
+def test_heartbeat_consumer_time_must_exceed_two_producer_periods():
+    from drivers.registry import OptionsError, parse_options
+
+    with pytest.raises(OptionsError, match=r"heartbeat_timeout_ms = 150: must be at least twice heartbeat_ms = 100"):
+        parse_options("canopen", {"heartbeat_ms": 100, "heartbeat_timeout_ms": 150})
+    assert parse_options("canopen", {"heartbeat_ms": 0, "heartbeat_timeout_ms": 1}).heartbeat_ms == 0
