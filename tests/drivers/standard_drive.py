@@ -30,7 +30,7 @@ firmware does on top:
   (raw units) per SYNC.
 
 What the drive received is logged for the test (:attr:`received`, :attr:`applied`,
-:attr:`sdo_writes`), and changes notify :attr:`changed` so tests wait for events.
+:attr:`sdo_writes`).
 """
 
 from __future__ import annotations
@@ -46,7 +46,6 @@ EDS = Path(__file__).with_name("standard_drive.eds")
 
 # SDO abort codes (CiA 301 §7.2.4.3.17, table 22) this drive uses
 UNSUPPORTED_ACCESS, CANNOT_MAP, PDO_TOO_LONG, VALUE_RANGE = 0x06010000, 0x06040041, 0x06040042, 0x06090030
-STATE_REFUSES = 0x08000022   # data cannot be stored because of the present device state
 
 VALID = 0x80000000           # bit 31 of a PDO COB-ID: the PDO does not exist (not valid)
 
@@ -109,7 +108,6 @@ class StandardDrive:
         if device_type is not None:
             self._fixed[(0x1000, 0)] = device_type
         self.lock = threading.RLock()
-        self.changed = threading.Condition(self.lock)
         self.state = "not ready to switch on"     # transition 0
         self.error_code = 0
         self.position = self.velocity = self.torque = 0
@@ -142,7 +140,6 @@ class StandardDrive:
             self.state = "switch on disabled"
             self.node.nmt.send_command(0x81)       # INITIALISING: the library sends the boot-up
             self.node.nmt.send_command(0x80)       # PRE-OPERATIONAL: starts the heartbeat of 0x1017
-            self.changed.notify_all()
 
     def power_off(self) -> None:
         with self.lock:
@@ -171,7 +168,6 @@ class StandardDrive:
                 self._start_pdos()
             else:
                 self._stop_pdos()
-            self.changed.notify_all()
 
     # ---- object dictionary
     def raw(self, index: int, sub: int = 0) -> int:
@@ -219,7 +215,6 @@ class StandardDrive:
             self.sdo_writes.append((index, subindex, bytes(data)))
             if self.nmt == "OPERATIONAL" and 0x1400 <= index <= 0x1BFF:
                 self._dirty = True
-            self.changed.notify_all()
 
     def _check_comm(self, index, sub, value) -> None:
         if sub == 1:
@@ -407,9 +402,3 @@ class StandardDrive:
                     self.network.send_message(cob, self._pack(entries))
             for (cob, _, entries), task in self._timers:
                 task.update(self._pack(entries))
-            self.changed.notify_all()
-
-    def wait_for(self, predicate, timeout: float = 10.0) -> bool:
-        """Wait (on the drive's own events) until ``predicate(self)`` holds."""
-        with self.changed:
-            return self.changed.wait_for(lambda: predicate(self), timeout)
