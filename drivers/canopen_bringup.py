@@ -10,7 +10,7 @@ The order follows the CiA 302-2 boot-up of a slave, then CiA 402 device control:
    for a DAQ; 0x1018 identity (vendor ID, product code, revision, serial) is read and compared
    with the mapping's ``vendor_id``/``product_code`` when given (:func:`identify`);
 3. per amplifier: the statusword (a drive in *fault* refuses the start with its 0x603F), 0x6502
-   supported drive modes must hold the mode's bit (mode m is bit m − 1: profile torque 4 bit 3,
+   supported drive modes, where the drive has it, must hold the mode's bit (mode m is bit m − 1: profile torque 4 bit 3,
    cyclic synchronous torque 10 bit 9), 0x6060 is written and 0x6061 must show it
    (:func:`set_mode`);
 4. the node's ``sdo`` list, the SYNC counter 0x1019, the SYNC COB-ID 0x1005 (the mapping's, as a
@@ -28,6 +28,7 @@ words of CiA 301 table 22 (:data:`SDO_ABORTS`).
 
 from __future__ import annotations
 
+import logging
 import struct
 import threading
 import time
@@ -36,6 +37,8 @@ from typing import Any
 from drivers import canopen_map as cm
 from drivers import emcy as em
 from drivers.base import DriverError
+
+log = logging.getLogger(__name__)
 
 #: SDO abort codes, CiA 301 §7.2.4.3.17 table 22
 SDO_ABORTS: dict[int, str] = {
@@ -206,9 +209,11 @@ def refuse_fault(sdo: Sdo, nd: cm.NodeMap) -> None:
 def set_mode(sdo: Sdo, nd: cm.NodeMap, timeout_s: float) -> int:
     """Check 0x6502 for the mode, write 0x6060, wait until 0x6061 shows it."""
     mode = mode_of(nd)
-    supported = sdo.read(0x6502, 0, "u32")
+    supported = sdo.exists(0x6502, 0, "u32")
     bit = mode - 1
-    if not supported >> bit & 1:
+    if supported is None:    # older drives lack it: 0x6061 below is then the only check
+        log.warning("canopen: %s has no 0x6502 supported drive modes; the mode is checked by 0x6061 alone", who(nd))
+    elif not supported >> bit & 1:
         has = [w for m, w in TORQUE_MODES.items() if supported >> (m - 1) & 1]
         raise DriverError(f"canopen: {who(nd)}: 0x6502 supported drive modes = 0x{supported:08X} lacks "
                           f"{TORQUE_MODES[mode]} (bit {bit})"

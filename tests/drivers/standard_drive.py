@@ -96,12 +96,15 @@ class StandardDrive:
     """One drive (node ``node_id``) on a ``canopen.Network`` (connected by the caller).
 
     ``supported_modes`` and ``device_type`` override 0x6502 and 0x1000 (a drive that lacks
-    cyclic synchronous torque, a device of another profile)."""
+    cyclic synchronous torque, a device of another profile); ``without`` removes objects."""
 
     def __init__(self, network: canopen.Network, node_id: int, *, supported_modes: int | None = None,
-                 device_type: int | None = None):
+                 device_type: int | None = None, without: tuple[int, ...] = ()):
         self.network, self.id = network, node_id
-        self.node = canopen.LocalNode(node_id, canopen.import_od(str(EDS), node_id))
+        od = canopen.import_od(str(EDS), node_id)
+        for index in without:          # an older or smaller drive: objects it does not have
+            del od[index]
+        self.node = canopen.LocalNode(node_id, od)
         self._fixed = {}
         if supported_modes is not None:
             self._fixed[(0x6502, 0)] = supported_modes
@@ -206,7 +209,8 @@ class StandardDrive:
             elif 0x1600 <= index <= 0x1603 or 0x1A00 <= index <= 0x1A03:
                 self._check_mapping(index, subindex, value)
             elif index == 0x6060:
-                if not 1 <= value <= 10 or not self.raw(0x6502) >> (value - 1) & 1:
+                modes = self.raw(0x6502) if 0x6502 in self.node.object_dictionary else 0x388
+                if not 1 <= value <= 10 or not modes >> (value - 1) & 1:
                     raise SdoAbortedError(VALUE_RANGE)
             elif index == 0x6040:
                 self._controlword(value)

@@ -306,3 +306,15 @@ def test_heartbeat_consumer_time_must_exceed_two_producer_periods():
     with pytest.raises(OptionsError, match=r"heartbeat_timeout_ms = 150: must be at least twice heartbeat_ms = 100"):
         parse_options("canopen", {"heartbeat_ms": 100, "heartbeat_timeout_ms": 150})
     assert parse_options("canopen", {"heartbeat_ms": 0, "heartbeat_timeout_ms": 1}).heartbeat_ms == 0
+
+
+def test_a_drive_without_0x6502_is_run_on_0x6061_alone(channel, caplog):
+    b = Bench(channel, {1: {"without": (0x6502,)}})
+    try:
+        for d in b.drives:
+            d.power_on()
+        with b.driver() as drv:
+            assert drv.read().fault is None and b.drives[0].state == "operation enabled"
+        assert "amplifier 'joint1' (id 1) has no 0x6502 supported drive modes" in caplog.text
+    finally:
+        b.close()
