@@ -136,6 +136,9 @@ def _doc():
     (lambda d: d["flexible_arm"]["nodes"]["daq"]["tpdo"][0]["entries"][0].update(scale=0), "scale"),
     (lambda d: d["flexible_arm"]["nodes"]["daq"]["tpdo"][0]["entries"][0].update(gain=2), "unknown keys"),
     (lambda d: d["flexible_arm"]["nodes"]["amplifier"].update(profile="cia999"), "profile"),
+    (lambda d: d["flexible_arm"]["nodes"]["amplifier"].update(vendor_id=-1),
+     r"flexible_arm.nodes.amplifier.vendor_id = -1: must be an integer in \[0, 4294967295\]"),
+    (lambda d: d["flexible_arm"]["nodes"]["amplifier"].update(product_code="x"), "product_code"),
     (lambda d: d["flexible_arm"]["nodes"]["daq"]["tpdo"][0]["entries"].append(
         {"object": 0x6401, "subindex": 5, "type": "i16", "signal": "eps4"}), "8"),
 ])
@@ -178,3 +181,11 @@ def test_driver_check_refuses_a_slow_bus():
     with pytest.raises(InputError, match="too slow"):
         check_driver("canopen", load_rig("chula2-default"), {"bitrate": 250_000})
     check_driver("canopen", load_rig("chula2-default"), {"bitrate": 1_000_000})
+
+
+def test_identity_expectations_are_read():
+    d = _doc()
+    d["flexible_arm"]["nodes"]["amplifier"].update(vendor_id=0x9A, product_code=0x30924)
+    m = cm.parse_map(d, "flexible_arm")
+    assert (m.node("amplifier").vendor_id, m.node("amplifier").product_code) == (0x9A, 0x30924)
+    assert (m.node("daq").vendor_id, m.node("daq").product_code) == (None, None)
