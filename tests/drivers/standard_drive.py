@@ -43,6 +43,7 @@ import canopen
 from canopen.sdo import SdoAbortedError
 
 EDS = Path(__file__).with_name("standard_drive.eds")
+DAQ_EDS = Path(__file__).with_name("standard_daq.eds")
 
 # SDO abort codes (CiA 301 §7.2.4.3.17, table 22) this drive uses
 UNSUPPORTED_ACCESS, CANNOT_MAP, PDO_TOO_LONG, VALUE_RANGE = 0x06010000, 0x06040041, 0x06040042, 0x06090030
@@ -98,10 +99,12 @@ class StandardDrive:
     ``supported_modes`` and ``device_type`` override 0x6502 and 0x1000 (a drive that lacks
     cyclic synchronous torque, a device of another profile); ``without`` removes objects."""
 
+    eds = EDS
+
     def __init__(self, network: canopen.Network, node_id: int, *, supported_modes: int | None = None,
                  device_type: int | None = None, without: tuple[int, ...] = ()):
         self.network, self.id = network, node_id
-        od = canopen.import_od(str(EDS), node_id)
+        od = canopen.import_od(str(self.eds), node_id)
         for index in without:          # an older or smaller drive: objects it does not have
             del od[index]
         self.node = canopen.LocalNode(node_id, od)
@@ -311,12 +314,13 @@ class StandardDrive:
     def _start_pdos(self) -> None:
         self._stop_pdos()
         self._dirty = False
+        od = self.node.object_dictionary
         for n in range(4):
-            lay = self._layout(0x1400 + n)
+            lay = self._layout(0x1400 + n) if 0x1400 + n in od else None
             if lay is not None and lay[2]:
                 self._rpdos[lay[0]] = lay
                 self.network.subscribe(lay[0], self._on_rpdo)
-            lay = self._layout(0x1800 + n)
+            lay = self._layout(0x1800 + n) if 0x1800 + n in od else None
             if lay is not None and lay[2]:
                 if lay[1] <= 240:
                     self._tpdos.append(lay)
@@ -406,3 +410,24 @@ class StandardDrive:
                     self.network.send_message(cob, self._pack(entries))
             for (cob, _, entries), task in self._timers:
                 task.update(self._pack(entries))
+
+
+class StandardDaq(StandardDrive):
+    """A CiA 401 analogue input module (``standard_daq.eds``: 8 digital inputs 0x6000, 4 analogue
+    inputs 0x6401, TPDO1/TPDO2 event-driven by default as CiA 401 predefines them). The CiA 301
+    behaviour (NMT, SDO and PDO rules, heartbeat, EMCY) is the drive's; its CiA 402 part stays
+    idle, since this dictionary has no 0x6040, 0x6060 or 0x6071. ``inputs`` (4 raw i16) is what
+    0x6401:1-4 read."""
+
+    eds = DAQ_EDS
+
+    def __init__(self, network: canopen.Network, node_id: int):
+        super().__init__(network, node_id)
+        self.inputs = [0, 0, 0, 0]
+
+    def _on_read(self, index, subindex, od):
+        if index == 0x6401 and 1 <= subindex <= 4:
+            return self.inputs[subindex - 1]
+        if index == 0x6000:
+            return 0 if subindex else None
+        return super()._on_read(index, subindex, od)

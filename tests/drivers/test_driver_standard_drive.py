@@ -1,7 +1,8 @@
 """The ``canopen`` driver against CiA 402 drives written from the standard (``standard_drive.py``
 and its EDS, not our emulator), three of them for the SCARA on the virtual bus: bring-up to
 *operation enabled*, torque cycles, a fault (EMCY + statusword) ending the run, the fault reset,
-a restart; the bring-up's refusals in words; the heartbeat supervision."""
+a restart; the bring-up's refusals in words; the heartbeat supervision; drives that leave
+operation enabled by themselves; the flexible arm on a standard drive and a standard CiA 401 DAQ."""
 
 from __future__ import annotations
 
@@ -318,3 +319,52 @@ def test_a_drive_without_0x6502_is_run_on_0x6061_alone(channel, caplog):
         assert "amplifier 'joint1' (id 1) has no 0x6502 supported drive modes" in caplog.text
     finally:
         b.close()
+
+
+def test_the_arm_on_a_standard_drive_and_a_standard_daq(channel):
+    """The flexible arm's mapping: a standard drive (node 1) and a standard CiA 401 DAQ (node 2)
+    whose factory TPDOs (digital inputs on 0x182, analogue inputs on 0x282, both event-driven) are
+    replaced by the mapping's TPDO1 0x182 on every SYNC; the strains come through scaled, a DAQ
+    EMCY is a fault naming the device."""
+    from drivers.base import Command
+    from standard_drive import StandardDaq
+
+    net = canopen.Network(can.Bus(interface="virtual", channel=channel))
+    net.NOTIFIER_CYCLE = 0.05
+    net.connect()
+    sniffer = can.Bus(interface="virtual", channel=channel)
+    amp, daq = StandardDrive(net, 1), StandardDaq(net, 2)
+    try:
+        amp.power_on()
+        daq.power_on()
+        daq.inputs = [400, -800, 1200, 100]
+        rig = load_rig("flexarm-default")
+        drv = make_driver("canopen", rig, {"channel": channel, "response_timeout_ms": 100, "sdo_timeout_s": 2})
+        with drv:
+            ident = drv.identities["daq"]
+            assert (ident["device_type"] & 0xFFFF, ident["product_code"]) == (401, 0x401)
+            assert ident["disabled_pdos"] == ["TPDO2 0x282"]
+            assert drv.identities["amplifier"]["disabled_pdos"] == ["RPDO2 0x301", "TPDO3 0x381", "TPDO4 0x481"]
+            while sniffer.recv(0.0) is not None:
+                pass
+            for _ in range(10):
+                m = drv.read()
+                drv.write(Command(np.array([0.1])))
+            assert m.fresh and m.fault is None
+            assert m.y[2:5] == pytest.approx([400 * 2.5e-7, -800 * 2.5e-7, 1200 * 2.5e-7])
+            assert m.y[1] == pytest.approx(100 * 0.005)
+            got = set()
+            while (f := sniffer.recv(0.0)) is not None:
+                got.add(f.arbitration_id)
+            assert got - {0x80, 0x701, 0x702} == {0x181, 0x281, 0x182, 0x201}
+            daq.node.emcy.send(0x5000, 0x01)
+            deadline = time.monotonic() + 30
+            while (m := drv.read()).fault is None:
+                assert time.monotonic() < deadline
+            assert "device 'daq' (id 2): EMCY 0x5000 device hardware" in m.fault
+        _no_torque_unless_enabled(amp)
+    finally:
+        amp.power_off()
+        daq.power_off()
+        net.disconnect()
+        sniffer.shutdown()
