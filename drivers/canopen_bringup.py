@@ -192,8 +192,9 @@ def mode_of(nd: cm.NodeMap) -> int:
     """The mode of operation the node is run in: its ``sdo`` list's 0x6060, else cyclic synchronous torque."""
     mode = next((w.value for w in nd.sdo if w.index == 0x6060), cm.MODE_CYCLIC_SYNC_TORQUE)
     if mode not in TORQUE_MODES:
+        modes = ", ".join(f"{m} ({w})" for m, w in TORQUE_MODES.items())
         raise DriverError(f"canopen: {who(nd)}: 0x6060 = {mode} in the mapping's sdo list: the driver commands "
-                          f"torque, so the mode must be one of {', '.join(f'{m} ({w})' for m, w in TORQUE_MODES.items())}")
+                          f"torque, so the mode must be one of {modes}")
     return mode
 
 

@@ -233,8 +233,8 @@ def test_pdos_moved_to_other_cob_ids(bench, tmp_path: Path):
     text = default_map_path().read_text(encoding="utf-8")
     assert text.count("cob_id = 0x281\n") == 2        # arm and SCARA
     head, tail = text.split("[scara.nodes.joint1]", 1)
-    (tmp_path / "map.toml").write_text(head + "[scara.nodes.joint1]" + tail.replace("cob_id = 0x281", "cob_id = 0x381", 1),
-                                       encoding="utf-8")
+    moved = head + "[scara.nodes.joint1]" + tail.replace("cob_id = 0x281", "cob_id = 0x381", 1)
+    (tmp_path / "map.toml").write_text(moved, encoding="utf-8")
     with bench.driver(map_file=str(tmp_path / "map.toml")) as drv:
         bench.frames()
         assert all(drv.read().fresh for _ in range(5))
@@ -368,3 +368,28 @@ def test_the_arm_on_a_standard_drive_and_a_standard_daq(channel):
         daq.power_off()
         net.disconnect()
         sniffer.shutdown()
+
+
+@pytest.mark.parametrize("mode", [4, 8])
+def test_the_mode_comes_from_the_sdo_list(bench, tmp_path: Path, mode):
+    """0x6060 in a node's sdo list chooses the mode: profile torque (4) runs, confirmed by 0x6061;
+    a mode that is not a torque mode (8, cyclic synchronous position) is refused before anything."""
+    from drivers.base import Command
+
+    head, tail = default_map_path().read_text(encoding="utf-8").split("[scara.nodes.joint1]", 1)
+    tail = tail.replace('{ object = 0x6060, subindex = 0, type = "i8", value = 10 }',
+                        f'{{ object = 0x6060, subindex = 0, type = "i8", value = {mode} }}', 1)
+    (tmp_path / "map.toml").write_text(head + "[scara.nodes.joint1]" + tail, encoding="utf-8")
+    drv = bench.driver(map_file=str(tmp_path / "map.toml"))
+    if mode == 8:
+        with pytest.raises(DriverError, match=r"'joint1' \(id 1\): 0x6060 = 8 in the mapping's sdo list: the driver "
+                                              r"commands torque, so the mode must be one of 4 \(profile torque\), "
+                                              r"10 \(cyclic synchronous torque\)"):
+            drv.open()
+        return
+    with drv:
+        assert [d._mode() for d in bench.drives] == [4, 10, 10]
+        for _ in range(5):
+            drv.read()
+            drv.write(Command(U))
+        assert drv.read().fault is None and bench.drives[0].torque == RAW
