@@ -19,11 +19,11 @@ import pytest
 from analysis.api import analyze
 from plant.excitation import excitation
 from plant.rig import load_rig, with_values
-from plant.scara.dynamics import scara_params
 from plant.simulate import simulate
 
 sys.path.insert(0, str(Path(__file__).parent))
 from fe_arm import FEArm  # noqa: E402
+from verdict_corpus import scara_track  # noqa: E402 (shared with the verdict corpus)
 
 ARM = load_rig("flexarm-default")
 SCARA = load_rig("chula2-default")
@@ -53,14 +53,6 @@ def wide(k, t, y):  # a slow sweep over more than a radian (tilt needs range in 
 def steps(k, t, y):  # setpoint steps, softer PD
     ref = [0.0, 1.0, 0.3, -0.5, 0.8, 0.0][int(t / 2.0) % 6]
     return _clip(3.0 * (ref - y[0]) - 0.5 * y[1])
-
-
-def scara_track(k, t, y):
-    ref = np.array([0.6 * np.sin(2 * np.pi * 0.2 * t), 0.5 * np.sin(2 * np.pi * 0.31 * t + 1),
-                    0.25 + 0.1 * np.sin(2 * np.pi * 0.25 * t)])
-    u = np.array([400.0, 150.0, 2000.0]) * (ref - y[:3]) - np.array([60.0, 20.0, 200.0]) * y[3:]
-    u[2] += scara_params(SCARA).m3 * SCARA.gravity
-    return np.clip(u, [-300, -100, -500], [300, 100, 500])
 
 
 def _open(name, seed, amplitude=None):
