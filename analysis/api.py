@@ -72,6 +72,21 @@ class AnalysisResult:
         """The same judgement of another model of this record (``fits``: its effects' ``discover.Fit`` s)."""
         return judge(self.family, ev, self.discovery.noise_floor, list(fits), self.context)
 
+    def judgement_for(self, effects: list[Effect], ev=None) -> Verdict:
+        """The judgement of the model with exactly ``effects`` (the dashboard's switches).
+
+        The verdict's own model (the same effects at the joint fit's values) gets the verdict itself,
+        computed once; any other model the same rule (``analysis.verdict.judge``), its free run
+        re-estimating the parameters of the effects that are the verdict's fits and holding the rest.
+        """
+        disc = self.discovery
+        if discover._key(list(effects)) == discover._key([f.effect for f in disc.verdict]):
+            return self.judgement
+        ev = ev if ev is not None else self.family.evaluate(list(effects))
+        fitted = {discover._key([f.effect]): f for f in disc.verdict}
+        fits = [fitted.get(discover._key([e]), _Held(e)) for e in effects]
+        return self.judgement_of(ev, fits)
+
     @property
     def start(self) -> int:
         """First sample judged: the end of the filter's start-up (``Verdict.startup``), for every model shown.
@@ -194,13 +209,16 @@ class AnalysisResult:
         return out
 
     # ----------------------------------------------------------------- for plots
-    def residuals(self, ev) -> dict:
-        """Correlations of the innovations after the start-up; ``summary`` judged as the verdict judges."""
+    def residuals(self, ev, summary: dict | None = None) -> dict:
+        """Correlations of the innovations after the start-up; ``summary`` judged as the verdict judges
+        (``summary``: the judgement's ``residuals`` of ``ev``, when the caller has it)."""
         fam, d = self.family, self.data
         s = slice(self.start, None)
         out = correlations(fam.whiteness_residual(ev, self.start) / d.scale, d.U[s], d.outputs, d.inputs)
-        out["summary"] = (self.judgement.residuals if ev is self.discovery.final
-                          else residual_summary(fam, ev, self.start, out["summary"]))
+        if summary is None:
+            summary = (self.judgement.residuals if ev is self.discovery.final
+                       else residual_summary(fam, ev, self.start, out["summary"]))
+        out["summary"] = summary
         return out
 
     def failures(self, ev) -> list[dict]:
@@ -209,22 +227,36 @@ class AnalysisResult:
             return self.judgement.failures
         return kstep_failures(self.family, ev, self.start)
 
-    def series(self, ev=None, max_points: int = 4000) -> dict:
-        """Decimated curves for the dashboard: measured, model (k-step), free run, residual spectra."""
+    def series(self, ev=None, max_points: int = 4000, verdict: Verdict | None = None) -> dict:
+        """Decimated curves for the dashboard: measured, model (k-step), free run, residual spectra.
+
+        ``verdict``: the judgement of ``ev`` (default: the verdict, for its model); its corrected free run
+        is ``free_run`` (null before the judged start), and ``correlations.summary`` is its ``residuals``."""
         ev = ev or self.discovery.final
+        if verdict is None and ev is self.discovery.final:
+            verdict = self.judgement
         fam, d = self.family, self.data
         step = max(1, d.n // max_points)
         sl = slice(None, None, step)
         base = self.discovery.baseline
-        return {
+        out = {
             "t": d.t[sl].tolist(),
             "channels": list(d.outputs),
             "measured": {c: d.Y[sl, j].tolist() for j, c in enumerate(d.outputs)},
             "baseline": {c: base.pred[sl, j].tolist() for j, c in enumerate(d.outputs)},
             "model": {c: ev.pred[sl, j].tolist() for j, c in enumerate(d.outputs)},
             "spectrum": spectrum(d.Y[self.start:] - ev.pred[self.start:], d.h, d.outputs),
-            "correlations": self.residuals(ev),
+            "correlations": self.residuals(ev, None if verdict is None else verdict.residuals),
         }
+        if verdict is not None:
+            if verdict.free_run_error is not None:
+                i0 = int(verdict.startup["index"])
+                free = np.full(d.Y.shape, np.nan)
+                free[i0:] = d.Y[i0:] + verdict.free_run_error * d.scale
+                out["free_run"] = {c: [None if not np.isfinite(x) else float(x) for x in free[sl, j]]
+                                   for j, c in enumerate(d.outputs)}
+                out["free_run_from_s"] = float(d.t[i0])
+        return out
 
 
 def within_noise(disc: discover.Discovery) -> bool:
@@ -492,15 +524,42 @@ def ghost_states(result: AnalysisResult, effects: list[Effect]) -> tuple[str, np
 
 
 def simulate_choice(result: AnalysisResult, effects: list[Effect]) -> dict:
-    """Re-run the model with a chosen set of effects (the dashboard's switches): curves and fit."""
+    """Re-run the model with a chosen set of effects (the dashboard's switches): curves, fit and judgement.
+
+    ``judgement`` is ``AnalysisResult.judgement_for`` the choice, whole (``Verdict.to_json(whole=True)``:
+    its k-step ``failures`` and ``residuals`` inside): every panel of the page reads its message there;
+    ``failures`` is the same list as ``judgement.failures``.
+    """
     ev = result.family.evaluate(list(effects))
     base = result.discovery.baseline
+    v = result.judgement_for(effects, ev)
     return {"effects": [{"effect": e.id, "params": _jsonable(dict(e.params))} for e in effects],
             "cost": round(ev.cost, 6), "baseline_cost": round(base.cost, 6),
             "error_reduction": round(error_reduction(base.cost, ev.cost), 4),
             "channels": result._channels(ev), "fit_percent": round(result._fit_percent(ev), 3),
             "baseline_fit_percent": round(result._fit_percent(base), 3),
-            "failures": result.failures(ev), "series": result.series(ev)}
+            "is_verdict": v is result._judgement, "judgement": _jsonable(v.to_json(whole=True)),
+            "failures": v.failures, "series": result.series(ev, verdict=v)}
+
+
+@dataclass(frozen=True)
+class _Held:
+    """An effect of a chosen model that is not one of the verdict's fits: simulated at its value, never
+    re-estimated by the free run (``analysis.verdict.free_run_check`` reads ``effect``, ``sig.id``,
+    ``sig.smooth`` and ``vector_sigma``)."""
+
+    effect: Effect
+    vector_sigma: None = None
+
+    @property
+    def sig(self):
+        return _HeldSig(self.effect.id)
+
+
+@dataclass(frozen=True)
+class _HeldSig:
+    id: str
+    smooth: bool = False
 
 
 __all__ = ["AnalysisInputError", "AnalysisResult", "analyze", "analyze_context", "ghost_states", "simulate_choice",

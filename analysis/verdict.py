@@ -222,7 +222,8 @@ def free_run_check(family, ev, fits, ctx, start: int, suspects=()) -> dict:
 
     Returns {"channels": {c: RMS ratio to s_c}, "peak_ratio", "failures": windows,
     "uncorrected": {c: RMS ratio before the correction}, "within_noise": bool,
-    "parameters": {effect: shift in σ}, "suspects": [...]}. ``fits``: the verdict's
+    "parameters": {effect: shift in σ}, "suspects": [...], "_error": the corrected error (n − start, n_y)
+    over s_c, which :func:`judge` moves to ``Verdict.free_run_error``}. ``fits``: the verdict's
     ``discover.Fit`` s. ``suspects``: signatures tried, when the free run fails, one at a
     time as one more column of the correction (linearised at the signature's probe and
     bounded by its bounds); those that bring the free run within the noise are listed,
@@ -274,7 +275,8 @@ def free_run_check(family, ev, fits, ctx, start: int, suspects=()) -> dict:
                               "vector": [float(x) for x in probe * ds[-1]],
                               "free_run_ratio": round(float(np.max(np.sqrt(np.mean(rs * rs, axis=0)))), 4)})
         found.sort(key=lambda x: x["free_run_ratio"])
-    return {"channels": {c: round(float(v), 4) for c, v in zip(d.outputs, ratio)},
+    return {"_error": r,  # the corrected error (n − start, n_y) over s_c: the free-run curves (``Verdict.free_run_error``)
+            "channels": {c: round(float(v), 4) for c, v in zip(d.outputs, ratio)},
             "uncorrected": {c: round(float(v), 4) for c, v in zip(d.outputs, np.sqrt(np.mean(r0 * r0, axis=0)))},
             "peak_ratio": round(max([w["peak_ratio"] for w in fails], default=float(np.max(ratio))), 3),
             "failures": fails, "within_noise": not fails, "parameters": shifts, "suspects": found}
@@ -293,11 +295,18 @@ class Verdict:
     free_run: dict
     residuals: dict
     extra: dict = field(default_factory=dict)
+    free_run_error: np.ndarray | None = field(default=None, repr=False, compare=False)
 
-    def to_json(self) -> dict:
-        return {"explained": self.explained, "reasons": list(self.reasons),
-                "startup": {k: v for k, v in self.startup.items() if k != "index"},
-                "prediction": self.prediction, "free_run": self.free_run}
+    def to_json(self, whole: bool = False) -> dict:
+        """The JSON's ``judgement``; ``whole``: with the k-step ``failures`` and the ``residuals`` too (which
+        the analysis JSON gives at its top level), so that one object carries every panel's message."""
+        out = {"explained": self.explained, "reasons": list(self.reasons),
+               "startup": {k: v for k, v in self.startup.items() if k != "index"},
+               "prediction": self.prediction, "free_run": self.free_run}
+        if whole:
+            out["failures"] = self.failures
+            out["residuals"] = self.residuals
+        return out
 
 
 def prediction_within_noise(ev, noise_floor) -> tuple[bool, dict]:
@@ -323,6 +332,7 @@ def judge(family, ev, noise_floor, fits=(), ctx=None, terms=None, suspects=()) -
     fails = kstep_failures(family, ev, i0)
     res = residual_summary(family, ev, i0)
     fr = free_run_check(family, ev, list(fits), ctx, i0, suspects)
+    free_err = fr.pop("_error")
     reasons = []
     if not ok_pred:
         reasons.append("prediction")
@@ -336,7 +346,7 @@ def judge(family, ev, noise_floor, fits=(), ctx=None, terms=None, suspects=()) -
         reasons.append("residual_input")
     if terms:
         reasons.append("terms")
-    return Verdict(not reasons, tuple(reasons), st, pred, fails, fr, res)
+    return Verdict(not reasons, tuple(reasons), st, pred, fails, fr, res, free_run_error=free_err)
 
 
 # --------------------------------------------------------------------------- in words (spec §3.1)

@@ -124,6 +124,7 @@ export class ModelCurves {
       p.setData(series.t, [series.baseline[c], series.model[c], series.measured[c]]);
       const f = fits[c]?.fit_percent;
       const n = this.windowsFor(c).length;
+      p.el.dataset.failures = String(n);             // the windows this plot shades (the tests read it)
       p.readout.textContent = `${Number.isFinite(f) ? `fit ${f.toFixed(1)} %` : ''}${n ? ` · ${n} failure window${n > 1 ? 's' : ''}` : ' · within the noise'}`;
     });
   }

@@ -22,9 +22,14 @@ export class Ladder {
     this.rungs = [];
   }
 
-  /** @param {Rung[]} rungs */
-  set(rungs) {
+  /**
+   * @param {Rung[]} rungs
+   * @param {{explained: boolean}} [verdict] the judgement of the last rung's model (the analysis's ladder):
+   *   its last step is marked explained or not, as the verdict says
+   */
+  set(rungs, verdict) {
     this.rungs = rungs;
+    this.list.dataset.explained = verdict ? String(verdict.explained) : '';
     const finite = rungs.map((r) => r.fit_percent).filter(Number.isFinite);
     const lo = Math.min(0, ...finite);                   // fit % can be negative (worse than the mean)
     this.list.replaceChildren(...rungs.map((r, i) => {
@@ -40,7 +45,9 @@ export class Ladder {
         h('span', { class: 'ladder-track', 'aria-hidden': 'true' },
           h('span', { class: 'ladder-bar', style: `width: ${Math.max(0, Math.min(100, width)).toFixed(1)}%` })),
         h('span', { class: 'ladder-value' }, Number.isFinite(f) ? `fit ${pct(f)}` : 'computing …'),
-        delta);
+        delta,
+        verdict && i === rungs.length - 1 ? h('span', { class: verdict.explained ? 'badge found ladder-verdict' : 'badge ladder-verdict' },
+          verdict.explained ? 'explains the record within its noise' : 'still not explained') : null);
     }));
   }
 

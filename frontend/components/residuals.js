@@ -50,12 +50,13 @@ export class ResidualPanel {
       ...channels.map((c) => h('option', { value: c }, `${channel(c).symbol}: ${channel(c).name}`)));
     this.fsel = h('select', { id: `${id}-f`, name: 'spectrum-range' },
       ...F_RANGES.map(([v, l]) => h('option', { value: String(v), selected: v === 100 }, l)));
+    this.overall = h('p', { class: 'residual-verdict', id: 'residual-verdict', 'aria-live': 'polite' });
     this.summary = h('p', { class: 'residual-summary', 'aria-live': 'polite' });
     this.grid = h('div', { class: 'charts' });
     this.el = h('div', { class: 'residuals' },
       h('div', { class: 'row' }, h('label', { for: id }, 'Residual of'), this.select,
         h('label', { for: `${id}-f` }, 'Spectrum'), this.fsel),
-      this.summary, this.grid);
+      this.overall, this.summary, this.grid);
     parent.append(this.el);
     this.select.addEventListener('change', () => this.build());
     this.fsel.addEventListener('change', () => this.draw());
@@ -95,12 +96,14 @@ export class ResidualPanel {
   /**
    * @param {any} series the server's series (t, measured, model, spectrum, correlations)
    * @param {Record<string, number>} noise per-channel sensor noise σ (SI)
-   * @param {any[]} failures of the model shown
+   * @param {any} judgement the judgement of the model shown (components/verdict.js): its k-step failure
+   *   windows are shaded, its `residuals` say white or not — the panel judges nothing itself
    */
-  update(series, noise, failures) {
+  update(series, noise, judgement) {
     this.data = series;
     this.noise = noise || {};
-    this.failures = failures || [];
+    this.judgement = judgement;
+    this.failures = judgement?.failures || [];
     this.draw();
   }
 
@@ -135,12 +138,20 @@ export class ResidualPanel {
     cross.includeY = cor.bound;
     cross.setData(lags, this.inputs.map((u) => cor.cross[c][u] ?? []));
 
-    const sm = cor.summary?.[c];
+    const all = this.judgement?.residuals ?? cor.summary ?? {};
+    const bad = Object.entries(all).filter(([, v]) => !v.white || !v.independent_of_input).map(([k]) => channel(k).symbol);
+    this.overall.textContent = bad.length
+      ? `Not what noise alone leaves: the residual of ${bad.join(', ')} has a pattern the model misses (a pattern in time larger than half the noise, or one that follows the input).`
+      : 'Every channel\'s residual is white and independent of the input, as sensor noise is.';
+    this.overall.dataset.white = String(!bad.length);
+    const sm = all[c];
     if (sm) {
+      // the judgement's words: a band test that fails on a pattern smaller than half the noise is no model error
+      const size = (r) => (r == null ? '' : `, the predictable part ${r.toFixed(2)}× the noise`);
       this.summary.textContent = `${info.symbol}: ${sm.white ? 'white, as sensor noise is' : 'not white: the error is correlated in time, a pattern the model misses'}`
-        + ` (${Math.round(100 * sm.autocorr_outside_band)} % of the autocorrelations outside the band); `
+        + ` (${Math.round(100 * sm.autocorr_outside_band)} % of the autocorrelations outside the band${size(sm.pattern_ratio)}); `
         + `${sm.independent_of_input ? 'independent of the input' : 'correlated with the input: the model answers the command wrongly'}`
-        + ` (${Math.round(100 * sm.crosscorr_outside_band)} % outside).`;
+        + ` (${Math.round(100 * sm.crosscorr_outside_band)} % outside${size(sm.input_ratio)}).`;
       this.summary.dataset.white = String(sm.white);
     }
   }

@@ -6,7 +6,8 @@
 // the fit % and the error ladder (fit after each added effect, nominal first). The 3D
 // view plays the chosen model as a ghost beside the measured arm. From a candidate, the
 // guided experiment that exposes it runs with one click. Flexible-arm sessions also get
-// the mode-shape check.
+// the mode-shape check. Every panel's message comes from the server's one judgement (issue 16,
+// components/verdict.js): the analysis's for the model it found, the server's of the choice otherwise.
 //
 //   #/analysis/<session>            the newest stored analysis, or a new one
 //   #/analysis/<session>?job=<id>   follow that job (live monitor, guided run)
@@ -25,6 +26,7 @@ import { DAMPING_RELATION, explainText, term } from '../components/glossary.js';
 import { TimeLink } from '../components/plot.js';
 import { gapWindows, lossLine } from '../components/integrity.js';
 import { currentRole } from '../components/roles.js';
+import { FreeRunPanel, fromResult, residualsClean, sameModel, startupSentence, verdictSentence } from '../components/verdict.js';
 
 export const title = 'Analysis';
 const POLL_MS = 500;
@@ -151,6 +153,8 @@ class AnalysisPage {
   // ------------------------------------------------------------------ the result
   show(result) {
     this.result = result;
+    this.verdict = fromResult(result);  // the analysis's one judgement of the model it found
+    this.judgement = null;              // the judgement of the model shown (the switches)
     this.choice = [];
     this.params = Object.fromEntries(result.candidates.map((c) => [c.effect, c.params]));
     this.fits = new Map();
@@ -160,6 +164,7 @@ class AnalysisPage {
 
     this.fitNow = h('p', { class: 'fit-now', id: 'fit-now', 'aria-live': 'polite' }, '…');
     this.fitNote = h('p', { class: 'muted', id: 'fit-note' });
+    this.modelVerdict = h('p', { id: 'model-verdict', 'aria-live': 'polite' });
     this.fitTable = h('div', { id: 'fit-table' });
     this.laddersBox = h('div', { class: 'ladders', 'aria-labelledby': 'ladder-h' },
       h('h3', { id: 'ladder-h' }, 'The error ladder'),
@@ -167,7 +172,7 @@ class AnalysisPage {
     const summary = h('section', { class: 'panel', 'aria-labelledby': 'sum-h' },
       h('h2', { id: 'sum-h' }, 'What the analysis found'),
       h('div', { class: 'summary-grid' },
-        h('div', {}, h('p', { class: 'muted' }, 'Fit of the model you have switched on'), this.fitNow, this.fitNote),
+        h('div', {}, h('p', { class: 'muted' }, 'Fit of the model you have switched on'), this.fitNow, this.fitNote, this.modelVerdict),
         h('div', {}, ...this.verdictText(result)),
         this.laddersBox),
       this.fitTable,
@@ -183,7 +188,7 @@ class AnalysisPage {
     const applyBtn = h('button', { type: 'button', id: 'apply-verdict' }, 'Switch on what the analysis found');
     const resetBtn = h('button', { type: 'button', id: 'reset-model' }, 'Back to the nominal model');
     applyBtn.disabled = !result.verdict.length;
-    applyBtn.addEventListener('click', () => this.setChoice([...result.verdict]));
+    applyBtn.addEventListener('click', () => this.applyVerdict());
     resetBtn.addEventListener('click', () => this.setChoice([]));
     const cands = h('section', { class: 'panel', 'aria-labelledby': 'cand-h' },
       h('h2', { id: 'cand-h' }, 'Suspects, most likely first'),
@@ -198,7 +203,7 @@ class AnalysisPage {
 
     this.ladder = new Ladder(this.laddersBox, { id: 'ladder', caption: 'Your model' });
     this.found = new Ladder(this.laddersBox, { id: 'ladder-found', caption: 'What the analysis added, in its order' });
-    this.found.set(result.ladder || []);
+    this.found.set(result.ladder || [], this.verdict);
 
     this.curvesBox = h('section', { class: 'panel', 'aria-labelledby': 'curves-h' },
       h('h2', { id: 'curves-h' }, 'Measured against the model'),
@@ -209,6 +214,12 @@ class AnalysisPage {
     // one time axis for the curves, the residual in time and the 3D view: zoom and cursor shared
     this.link = new TimeLink();
     this.curves = new ModelCurves(this.curvesBox, this.channels, this.link, gapWindows(this.info));
+
+    const freeBox = h('section', { class: 'panel', 'aria-labelledby': 'free-h' },
+      h('h2', { id: 'free-h' }, 'The free run'),
+      h('p', { class: 'help' }, 'Your model run open loop on the measured input from the judged start, its initial state and the analysis\'s fitted values re-estimated on it (as MATLAB\'s compare with an infinite horizon). '
+        + 'A slow effect the short prediction hides shows here. Orange: the free run; blue: measured; shaded red: where it leaves the noise band.'));
+    this.freeRun = new FreeRunPanel(freeBox, this.channels, this.link);
 
     const resBox = h('section', { class: 'panel', 'aria-labelledby': 'res-h' },
       h('h2', { id: 'res-h' }, 'What is left: the residuals'),
@@ -228,7 +239,7 @@ class AnalysisPage {
     });
 
     const side = h('aside', { class: 'analysis-side', 'aria-label': 'suspects and guided experiments' });
-    const main = h('div', { class: 'analysis-main' }, this.curvesBox, resBox, view);
+    const main = h('div', { class: 'analysis-main' }, this.curvesBox, freeBox, resBox, view);
     this.body.replaceChildren(summary, h('div', { class: 'analysis-work' }, side, main));
     this.guided = new GuidedRunner(side, this.ctx, this.info.rig,
       (effect) => this.result?.candidates.find((c) => c.effect === effect)?.params ?? null);
@@ -244,7 +255,9 @@ class AnalysisPage {
     this.resimulate();
   }
 
+  /** The headline: what the analysis found and its one judgement (`judgement`), in words. */
   verdictText(r) {
+    const j = this.verdict;
     const out = [];
     if (r.verdict.length) {
       out.push(h('p', { id: 'verdict' }, 'The analysis suggests adding: ',
@@ -252,11 +265,20 @@ class AnalysisPage {
           ` (${Object.entries(e.params).map(([p, v]) => describeParam(e.effect, p, v, e.uncertainty?.[p])).join(', ')})`]),
         '. Switch it on below and watch the error fall.'));
     } else {
-      out.push(h('p', { id: 'verdict' }, r.explained ? 'The nominal model already explains this record within its noise: nothing is missing.'
+      out.push(h('p', { id: 'verdict' }, j.explained ? 'The nominal model already explains this record within its noise: nothing is missing.'
         : 'No effect of the library removes a significant part of the error.'));
     }
-    if (r.explained && r.verdict.length) out.push(h('p', { class: 'ok-text' }, 'With these the model explains the record within its noise.'));
-    if (!r.explained && r.unexplained) out.push(h('p', { class: 'warning', id: 'unexplained' }, r.unexplained.text ?? r.unexplained));
+    const who = r.verdict.length ? 'With these the model' : 'The nominal model';
+    out.push(h('p', { id: 'verdict-state', class: j.explained ? 'ok-text' : 'warning',
+      dataset: { explained: String(j.explained), reasons: j.reasons.join(' ') } }, verdictSentence(j, who)));
+    if (!j.explained && r.unexplained) out.push(h('p', { class: 'warning', id: 'unexplained' }, r.unexplained.text ?? r.unexplained));
+    const lead = r.judgement?.free_run_lead;
+    if (lead) {
+      out.push(h('p', { class: 'help', id: 'free-run-lead' }, `The free run pointed to ${effectName(lead.effect)}; `
+        + (lead.adopted ? 'it was fitted with the others and kept: its free run is within the noise.'
+          : 'fitted with the others it did not bring the free run within the noise, so it was not kept.')));
+    }
+    if (j.startup) out.push(h('p', { class: 'help', id: 'verdict-startup' }, startupSentence(j)));
     const span = r.span ?? r.notes?.span;
     if (span) out.push(h('p', { class: 'help' }, `Analysed from ${span.from_s.toFixed(2)} s to ${span.to_s.toFixed(2)} s: ${span.reason}.`));
     return out;
@@ -292,6 +314,11 @@ class AnalysisPage {
       h('p', { class: 'cand-fitted' }, 'Fitted: ',
         Object.entries(c.params).map(([p, v]) => describeParam(c.effect, p, v, c.uncertainty?.[p])).join(', '),
         h('span', { class: 'muted' }, ` (${c.fitted === 'full' ? 'full fit, ± one standard deviation' : c.fitted}). ${capital(c.physics)}.`)),
+      c.solo_params ? h('p', { class: 'cand-solo', dataset: { joint: JSON.stringify(c.params), solo: JSON.stringify(c.solo_params) } },
+        'Fitted with the other effects found (the verdict\'s joint fit, what the switch uses): ',
+        Object.entries(c.params).map(([p, v]) => describeParam(c.effect, p, v, c.uncertainty?.[p])).join(', '),
+        '; fitted alone: ',
+        Object.entries(c.solo_params).map(([p, v]) => describeParam(c.effect, p, v, c.solo_uncertainty?.[p])).join(', '), '.') : null,
       h('p', { class: 'cand-explanation' }, c.explanation),
       c.effect === 'modal_damping' ? h('p', { class: 'help damping-relation' }, term('zeta', 'ζ'), ' ', DAMPING_RELATION) : null,
       h('details', { class: 'cand-params' }, h('summary', {}, 'Try other values (spec §3 units)'),
@@ -319,6 +346,25 @@ class AnalysisPage {
     this.choice = ids.filter((e) => this.params[e]);
     this.syncSwitches();
     this.resimulate({ err: this.switchErr, undo: () => { this.choice = before; this.syncSwitches(); } });
+  }
+
+  /** "Switch on what the analysis found": its effects, in its order, at the joint fit's values. */
+  applyVerdict() {
+    for (const e of this.result.effects) {
+      this.params[e.effect] = e.params;
+      const card = this.cards.get(e.effect);
+      for (const [p, v] of Object.entries(e.params)) {
+        const input = card?.querySelector(`#sw-${e.effect}-${p}`);
+        if (input) input.value = Array.isArray(v) ? v.map((x) => Number(x.toPrecision(4))).join(', ') : Number(v.toPrecision(6));
+      }
+    }
+    this.setChoice(this.result.effects.map((e) => e.effect));
+  }
+
+  /** The judgement of the model shown: the analysis's own when the switches show its model, else the server's of the choice. */
+  judgementFor(effects, r) {
+    if (sameModel(effects, this.result.effects)) return this.verdict;
+    return r.judgement ?? { explained: null, reasons: [], failures: r.failures, residuals: r.series?.correlations?.summary ?? {}, free_run: {} };
   }
 
   syncSwitches() {
@@ -370,10 +416,15 @@ class AnalysisPage {
     this.sim = r;
     this.fits.set(JSON.stringify(effects), { fit_percent: r.fit_percent, cost: r.cost });
     this.fits.set(JSON.stringify([]), { fit_percent: r.baseline_fit_percent, cost: r.baseline_cost });
-    this.curves.update(r.series, r.failures, r.channels);
-    this.residuals.update(r.series, this.result.model.noise_std, r.failures);
+    const j = this.judgementFor(effects, r);
+    this.judgement = j;
+    this.curves.update(r.series, j.failures, r.channels);
+    this.freeRun.update(r.series, j);
+    this.residuals.update(r.series, this.result.model.noise_std, j);
     this.renderFit(r);
-    this.renderFailures(r.failures);
+    this.renderFailures(j.failures);
+    this.renderModelVerdict(j, effects);
+    this.drawn = seq;                   // every panel shows the judgement of this choice
     this.renderLadder();
     this.simMs = performance.now() - t0;
     this.fitNote.textContent = `nominal ${pct(r.baseline_fit_percent)}; ${Math.round(100 * r.error_reduction)} % of the nominal model's error removed. Re-simulated in ${Math.round(this.simMs)} ms.`;
@@ -399,13 +450,21 @@ class AnalysisPage {
 
   renderFailures(ws) {
     if (!ws.length) {
-      this.failText.textContent = 'Your model stays within the noise band everywhere: no failure windows.';
+      this.failText.textContent = `Your model's ${this.result.model.horizon_s.toFixed(2)} s-ahead prediction stays within the noise band everywhere: no failure windows.`;
       this.failText.dataset.count = '0';
       return;
     }
     const words = ws.slice(0, 4).map((w) => `${w.t0.toFixed(2)}–${w.t1.toFixed(2)} s (${w.channels.map((c) => channel(c).symbol).join(', ')}; ${Math.round(w.peak_ratio)}× the noise)`);
-    this.failText.textContent = `Your model fails in ${ws.length} window${ws.length > 1 ? 's' : ''}: ${words.join('; ')}${ws.length > 4 ? ' …' : ''}.`;
+    this.failText.textContent = `Your model's prediction fails in ${ws.length} window${ws.length > 1 ? 's' : ''}: ${words.join('; ')}${ws.length > 4 ? ' …' : ''}.`;
     this.failText.dataset.count = String(ws.length);
+  }
+
+  renderModelVerdict(j, effects) {
+    const which = sameModel(effects, this.result.effects) ? ' (the analysis\'s model)' : '';
+    this.modelVerdict.className = j.explained ? 'ok-text' : 'warning';
+    this.modelVerdict.textContent = j.explained == null ? '' : verdictSentence(j, `Your model${which}`);
+    this.modelVerdict.dataset.explained = String(j.explained);
+    this.modelVerdict.dataset.reasons = (j.reasons ?? []).join(' ');
   }
 
   /** The ladder of the current choice: nominal, then each effect added in turn. */
@@ -463,7 +522,13 @@ class AnalysisPage {
       progressSeen: this.progressSeen,
       top: this.result?.candidates[0]?.effect ?? null,
       verdict: this.result?.verdict ?? null,
+      explained: this.verdict?.explained ?? null,
+      shown: this.judgement ? { explained: this.judgement.explained, reasons: this.judgement.reasons,
+        failures: this.judgement.failures.length, freeRunFailures: (this.judgement.free_run?.failures ?? []).length,
+        residualsClean: residualsClean(this.judgement) } : null,
       choice: [...this.choice],
+      seq: this.seq,
+      drawn: this.drawn ?? null,
       fit: this.sim?.fit_percent ?? null,
       baselineFit: this.sim?.baseline_fit_percent ?? null,
       ladder: this.result ? this.rungs() : [],
@@ -478,6 +543,7 @@ class AnalysisPage {
   destroyBody() {
     this.curves?.destroy();
     this.residuals?.destroy();
+    this.freeRun?.destroy();
     this.view3d?.destroy();
     this.playback?.destroy();
     this.guided?.destroy();
