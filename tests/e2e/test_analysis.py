@@ -140,7 +140,7 @@ def test_import_analyse_switch_the_hidden_effect_on(server, page, hidden_csv, st
 def test_one_cursor_for_curves_residuals_and_the_3d_ghost(server, page, state):
     """Click a curve: the cursor is on every curve and the residual in time; the arrow key steps it by
     one sample (1/rate); the 3D view is asked to draw the session at that very time, paused; a zoom
-    dragged on one curve zooms the residual's time axis too."""
+    dragged on one curve zooms the free-run curves and the residual's time axis too."""
     sid = state.get("sid")
     if sid is None:
         pytest.skip("needs the imported session of the first test")
@@ -178,7 +178,7 @@ def test_one_cursor_for_curves_residuals_and_the_3d_ghost(server, page, state):
     zoom = snapshot(page)["zoom"]
     assert zoom is not None
     xs = page.evaluate("""() => [...window.armlab.analysis.link.plots].map((p) => [p.u.scales.x.min, p.u.scales.x.max])""")
-    assert len(xs) == 6 and all(x == pytest.approx(zoom) for x in xs)
+    assert len(xs) == 11 and all(x == pytest.approx(zoom) for x in xs)    # 5 curves, 5 free runs, the residual
     shot(page, "analysis-cursor", full_page=False)
 
 
