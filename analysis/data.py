@@ -70,6 +70,13 @@ def noise_std(y: np.ndarray) -> float:
     return float(1.4826 * mad / np.sqrt(70.0))
 
 
+def error_scale(sigma: np.ndarray, spread: np.ndarray) -> np.ndarray:
+    """The analysis's error scale s_c of each channel (n_y,): its noise σ_c, or 0.1 % of its spread (the
+    channel's standard deviation) where the noise is smaller — errors below that are irrelevant whatever
+    the noise. The verdict and the live monitor judge on this one scale."""
+    return np.maximum(np.asarray(sigma, float), 1e-3 * np.maximum(np.asarray(spread, float), 1e-12))
+
+
 def _resolution(y: np.ndarray) -> float:
     """The quantum of a quantised channel (smallest nonzero step), or 0."""
     d = np.abs(np.diff(y))
@@ -116,7 +123,6 @@ def prepare(rig: Rig, rec: Record) -> Data:
         raise AnalysisInputError(
             "record too quiet to analyse: the inputs barely change and the outputs stay within their noise "
             f"({', '.join(f'{c} std {s:.3g}' for c, s in zip(outputs, spread))}); excite the rig (a step, pulses, a chirp)")
-    # errors below 0.1 % of a channel's spread are irrelevant whatever the noise
-    scale = np.maximum(sigma, 1e-3 * np.maximum(spread, 1e-12))
+    scale = error_scale(sigma, spread)
     return Data(t=rec.t.copy(), U=U, Y=Y, outputs=outputs, inputs=inputs, sigma=sigma, scale=scale,
                 h=rec.period)

@@ -73,16 +73,22 @@ def spectrum(e: np.ndarray, h: float, names) -> dict:
     return {"f": f.tolist(), "psd": {c: p[:, j].tolist() for j, c in enumerate(names)}}
 
 
-def failure_windows(t: np.ndarray, err_norm: np.ndarray, band: np.ndarray, names, width: float,
-                    h: float, limit: int = 10) -> list[dict]:
-    """Intervals where the moving RMS of the normalised error exceeds FAIL_RATIO × the noise band.
+def band_ratio(err_norm: np.ndarray, band: np.ndarray, width: float, h: float) -> np.ndarray:
+    """(n, c) moving RMS of the normalised error over ``width`` s, over the noise band (1: noise alone).
 
     err_norm (n, c) errors divided by the channel scale; band (c,) the RMS noise alone would give.
     """
     w = max(3, int(round(width / h)))
     kern = np.ones(w) / w
-    ratio = np.column_stack([np.sqrt(np.convolve(err_norm[:, j] ** 2, kern, mode="same")) / max(band[j], 1e-12)
-                             for j in range(err_norm.shape[1])])
+    return np.column_stack([np.sqrt(np.convolve(err_norm[:, j] ** 2, kern, mode="same")) / max(band[j], 1e-12)
+                            for j in range(err_norm.shape[1])])
+
+
+def failure_windows(t: np.ndarray, err_norm: np.ndarray, band: np.ndarray, names, width: float,
+                    h: float, limit: int = 10) -> list[dict]:
+    """Intervals where the moving RMS of the normalised error exceeds FAIL_RATIO × the noise band
+    (:func:`band_ratio`)."""
+    ratio = band_ratio(err_norm, band, width, h)
     bad = ratio > FAIL_RATIO
     anyb = bad.any(axis=1)
     out = []

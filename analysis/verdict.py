@@ -60,7 +60,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from analysis.discover import CHANNEL_MARGIN, NEGLIGIBLE, NOISE_MARGIN
-from analysis.residuals import FAIL_RATIO, correlations, failure_windows
+from analysis.residuals import CONFIDENCE_Z, FAIL_RATIO, band_ratio, correlations, failure_windows
 from plant.effects import Effect
 
 EXPLAINED_MARGIN = NOISE_MARGIN * 1.5  # the whole k-step error: at most this × the noise floor …
@@ -70,8 +70,9 @@ PATTERN_MARGIN = 0.5           # a detectable pattern matters when its RMS excee
 AR_ORDER = 20
 FIR_LAGS = 50
 SETTLE_TAUS = 3.0
+MAX_LAG = 50                   # the band test's lags (``analysis.residuals.correlations``)
 __all__ = ["FAIL_RATIO", "Verdict", "judge", "kstep_failures", "residual_summary", "free_run_check",
-           "startup", "prediction_within_noise", "unexplained"]
+           "startup", "prediction_within_noise", "stretch_check", "unexplained"]
 SETTLE_MAX_S = 1.5
 PARAM_SIGMAS = 3.0
 PARAM_REL_FLOOR = 0.01  # … or 1 % of the value, whichever is wider (the k-step σ is optimistic: see free_run_check)
@@ -171,6 +172,31 @@ def residual_summary(family, ev, start: int, corr: dict | None = None) -> dict:
                                           or fir[j] <= PATTERN_MARGIN)
         out[c] = sm
     return out
+
+
+def stretch_check(err: np.ndarray, band: np.ndarray, width: float, h: float) -> dict:
+    """The verdict's rule on one stretch of errors, as arrays per channel (the live monitor's window).
+
+    ``err`` (n, n_y): errors over the error scale s_c (``analysis.data.error_scale``); ``band`` (n_y,):
+    their RMS under noise alone (1 for the k-step errors; for one-step innovations, the filter's
+    innovation standard deviation over s_c). Returns ``peak_ratio`` (n_y,), the largest moving RMS over
+    ``width`` s in band units (a failure window where it exceeds ``FAIL_RATIO``: :func:`kstep_failures`);
+    ``autocorr_outside_band`` (n_y,), the share of lags 1…``MAX_LAG`` outside the 99 % band;
+    ``pattern_ratio`` (n_y,), the RMS of the AR(``AR_ORDER``)-predictable part over s_c; and ``white``
+    (n_y,) bool, decided as :func:`residual_summary` decides it (the band test fails **and** the pattern
+    exceeds ``PATTERN_MARGIN``).
+    """
+    err = np.asarray(err, float)
+    n, ny = err.shape
+    peak = band_ratio(err, np.asarray(band, float), width, h).max(axis=0)
+    x = err - err.mean(axis=0)
+    var = np.maximum((x * x).sum(axis=0), 1e-300)
+    lags = min(MAX_LAG, n - 1)
+    bound = CONFIDENCE_Z / np.sqrt(n)
+    outside = np.mean([np.abs((x[k:] * x[:-k]).sum(axis=0) / var) > bound for k in range(1, lags + 1)], axis=0)
+    pattern = np.array([_ar_pattern(err[:, j]) for j in range(ny)])
+    white = (outside <= BAND_FRACTION) | (pattern <= PATTERN_MARGIN)
+    return {"peak_ratio": peak, "autocorr_outside_band": outside, "pattern_ratio": pattern, "white": white}
 
 
 # --------------------------------------------------------------------------- free run

@@ -2,24 +2,29 @@
 
 A tick consumer per experiment. It runs the rig's nominal model as a
 steady-state Kalman filter on the measured torque and outputs (the very plant
-kernel the analysis uses) and checks the innovation y − Cx̂(k|k−1) on a
-sliding window:
+kernel the analysis uses) and judges the innovation e = y − Cx̂(k|k−1) on a
+sliding window of ``WINDOW_S`` with the analysis verdict's rule and noise model
+(``analysis.verdict.stretch_check``), so the banner and the analysis cannot
+disagree on what "within the noise" means:
 
-* normalised innovation squared (NIS): eᵀS⁻¹e, S the innovations' covariance
-  of the filter; its mean is n_y when the model and the noise are right;
-* whiteness: the autocorrelation of the whitened innovations at lags
-  1…``LAGS`` against the 99 % band ±2.58/√W of a white sequence.
+* noise model: each channel's error scale s_c (``analysis.data.error_scale``:
+  its noise σ_c, estimated from the first seconds and never below the rig's
+  quantisation, or 0.1 % of the channel's spread so far). Noise alone gives an
+  innovation of RMS √S_cc (S the filter's innovation covariance): the band;
+* a window is *in excess* where the verdict would see a failure window (the
+  moving RMS of e/s over the analysis's horizon ``HORIZON_S`` above
+  ``FAIL_RATIO`` × the band) or a residual that is not white (more than 5 % of
+  its autocorrelations outside the 99 % band **and** an AR-predictable part
+  above ``PATTERN_MARGIN`` s_c).
 
-The sensor noise is estimated from the first seconds of the run (other rigs
-have other sensors), never below the rig's quantisation. The flag has
-hysteresis (:func:`update_flag`, a pure function): it is raised after
-``Hysteresis.raise_after`` windows in a row in excess (mean NIS above
-``NIS_RATIO`` n_y, or more than ``WHITE_FRACTION`` of the autocorrelations
-outside the band), and cleared only after ``clear_after`` windows in a row
-clearly inside (below the lower thresholds ``clear_ratio``/``clear_white``): a
-run on the edge neither flickers nor says "all well" while most windows
-exceed. Then the page says so plainly and offers to analyse the run so far. The SCARA, whose state is measured, is checked on its one-step
-prediction error instead of a filter's innovation.
+The flag has hysteresis (:func:`update_flag`, a pure function): it is raised
+after ``Hysteresis.raise_after`` windows in a row in excess, and cleared only
+after ``clear_after`` windows in a row clearly inside (below the lower
+thresholds ``clear_ratio``/``clear_pattern``: the margin): a run on the edge
+neither flickers nor says "all well" while most windows exceed. Then the page
+says so plainly and offers to analyse the run so far. The SCARA, whose state is
+measured, is checked on its one-step prediction error instead of a filter's
+innovation.
 """
 
 from __future__ import annotations
@@ -30,14 +35,15 @@ from typing import Any
 
 import numpy as np
 
+from analysis.arm import HORIZON_S
+from analysis.data import error_scale
+from analysis.verdict import BAND_FRACTION, FAIL_RATIO, PATTERN_MARGIN, stretch_check
+
 log = logging.getLogger(__name__)
 
 WINDOW_S = 2.0
 STEP_S = 0.5
 WARMUP_S = 2.0      # noise estimate, then the filter settles
-LAGS = 20
-NIS_RATIO = 3.0     # mean NIS above 3 n_y: innovations far larger than the noise explains
-WHITE_FRACTION = 0.25
 CONSECUTIVE = 3     # windows in a row in excess before the flag is raised
 
 
@@ -45,24 +51,25 @@ CONSECUTIVE = 3     # windows in a row in excess before the flag is raised
 class Hysteresis:
     """Thresholds of the monitor's flag (windows of ``WINDOW_S`` every ``STEP_S``).
 
-    A window is *in excess* when ``nis_ratio > raise_ratio`` or ``white > raise_white``,
-    *clear* when ``nis_ratio < clear_ratio`` and ``white < clear_white`` (the margin), else
-    neither. nis_ratio: mean normalised innovation squared over n_y (1 for a right model);
-    white: fraction of the autocorrelations at lags 1…LAGS outside the 99 % band (≈ 0.01).
+    A window is *in excess* when ``ratio > raise_ratio`` or ``pattern > raise_pattern`` (the verdict's
+    failure window and its "not white"), *clear* when ``ratio < clear_ratio`` and ``pattern <
+    clear_pattern`` (the margin), else neither. ratio: the largest moving RMS of the window's errors
+    over the horizon, in noise bands (≈ 1 for a right model); pattern: the largest AR-predictable part
+    over s_c among the channels whose autocorrelation fails the band test (0 when none does).
     """
 
-    raise_ratio: float = NIS_RATIO
+    raise_ratio: float = FAIL_RATIO
     clear_ratio: float = 2.0
-    raise_white: float = WHITE_FRACTION
-    clear_white: float = 0.15
+    raise_pattern: float = PATTERN_MARGIN
+    clear_pattern: float = 0.35
     raise_after: int = CONSECUTIVE     # 1.5 s of sustained excess
     clear_after: int = 6               # 3 s clearly within the noise
 
     def __post_init__(self) -> None:
         if not (0 < self.clear_ratio <= self.raise_ratio):
             raise ValueError(f"clear_ratio = {self.clear_ratio}: must be in (0, raise_ratio = {self.raise_ratio}]")
-        if not (0 < self.clear_white <= self.raise_white):
-            raise ValueError(f"clear_white = {self.clear_white}: must be in (0, raise_white = {self.raise_white}]")
+        if not (0 < self.clear_pattern <= self.raise_pattern):
+            raise ValueError(f"clear_pattern = {self.clear_pattern}: must be in (0, raise_pattern = {self.raise_pattern}]")
         if self.raise_after < 1 or self.clear_after < 1:
             raise ValueError(f"raise_after = {self.raise_after}, clear_after = {self.clear_after}: must be ≥ 1")
 
@@ -76,12 +83,12 @@ class FlagState:
     clear: int = 0
 
 
-def update_flag(state: FlagState, nis_ratio: float, white: float, h: Hysteresis = Hysteresis()) -> FlagState:
+def update_flag(state: FlagState, ratio: float, pattern: float, h: Hysteresis = Hysteresis()) -> FlagState:
     """The flag after one more window (pure): raised after ``h.raise_after`` windows in excess in a row,
     cleared after ``h.clear_after`` clear windows in a row; a window in between (above the clear margin,
-    not in excess) breaks both streaks and keeps the flag as it is."""
-    excess = nis_ratio > h.raise_ratio or white > h.raise_white
-    clear = nis_ratio < h.clear_ratio and white < h.clear_white
+    not in excess) breaks both streaks and keeps the flag as it is (``Hysteresis``)."""
+    excess = ratio > h.raise_ratio or pattern > h.raise_pattern
+    clear = ratio < h.clear_ratio and pattern < h.clear_pattern
     st = replace(state, excess=state.excess + 1 if excess else 0, clear=state.clear + 1 if clear else 0)
     if not st.flagged and st.excess >= h.raise_after:
         return replace(st, flagged=True)
@@ -115,8 +122,9 @@ class ModelMonitor:
         self.W, self.step = W, int(STEP_S / self.h)
         self.warm = int(WARMUP_S / self.h)
         ny = len(self.y_cols)
-        self.buf = np.zeros((W, ny))     # whitened innovations, ring
-        self.nis = np.zeros(W)
+        self.buf = np.zeros((W, ny))     # innovations (SI), ring
+        self._moments = np.zeros((3, ny))  # rows, Σy, Σy²: each channel's spread so far (the error scale)
+        self.noise_pattern = np.zeros(ny)  # the pattern noise alone leaves (over s_c): none for a filter's innovations
         self.count = 0                   # rows seen
         self.filled = 0                  # rows in the ring
         self.pos = 0
@@ -136,6 +144,7 @@ class ModelMonitor:
 
         U = rows[:, self.u_cols]
         Y = rows[:, self.y_cols]
+        self._count_moments(Y)
         sigma = np.array([noise_std(Y[:, j]) for j in range(Y.shape[1])])
         if self.rig.kind == "flexible_arm":
             from analysis.predictor import arm_linear_system, innovation_covariance, kalman_gain, with_slot
@@ -169,13 +178,27 @@ class ModelMonitor:
             q = np.array([2 * np.pi / s.encoder_counts] * 2 + [s.d3_resolution]) / np.sqrt(12.0)
             sigma[:3] = np.maximum(sigma[:3], q)
             sigma = np.maximum(sigma, 1e-12)
-            # one-step prediction error of a measured state: the noise of y(k) and of y(k−1) propagated
-            S = np.diag(2.0 * sigma**2)
             self.params = sk.pack_params(self.rig)
             self.nsub = sk.default_substeps(self.rig, self.h)
             self._xn = np.zeros(6)
-        self.sigma = sigma
-        self.Linv = np.linalg.inv(np.linalg.cholesky(S))
+            # one-step prediction error of a measured state, e(k) = n(k) − F n(k−1) + model error: the noise
+            # of y(k) and that of y(k−1) through the step's Jacobian F (a quill position predicted from a
+            # noisy rate carries h × its noise). Noise alone leaves a pattern of its own (a differenced
+            # noise is predictable in part): the verdict's margin applies to what comes on top of it.
+            F = self._scara_jacobian(Y[-1], U[-1], sigma)
+            R = np.diag(sigma**2)
+            S = R + F @ R @ F.T
+            n = np.random.default_rng(0).standard_normal((self.W + 1, len(sigma))) * sigma
+            e0 = n[1:] - n[:-1] @ F.T
+            sc = error_scale(sigma, Y.std(axis=0))
+            self.noise_pattern = stretch_check(e0 / sc, np.sqrt(np.diag(S)) / sc, HORIZON_S, self.h)["pattern_ratio"]
+        self.set_noise(sigma, np.sqrt(np.diag(S)))
+
+    def set_noise(self, sigma: np.ndarray, innovation_std: np.ndarray) -> None:
+        """The noise model (n_y,), SI: each channel's sensor noise σ_c and the RMS of its innovation under
+        noise alone (the band); the checks start."""
+        self.sigma = np.asarray(sigma, float)
+        self.innovation_std = np.asarray(innovation_std, float)
         self.ready = True
         self.state = "watching"
 
@@ -201,9 +224,33 @@ class ModelMonitor:
             innov = self._scara_innov(U, Y)
         if dropped:   # rows were lost: the filter keeps going, the statistics start again
             self.filled = 0
-        z = innov @ self.Linv.T
-        self._push(z)
+        self._count_moments(Y)
+        self._push(innov)
         self.count += len(rows)
+
+    def _count_moments(self, Y: np.ndarray) -> None:
+        self._moments += [np.full(Y.shape[1], float(len(Y))), Y.sum(axis=0), (Y * Y).sum(axis=0)]
+
+    def scale(self) -> np.ndarray:
+        """The error scale s_c now (``analysis.data.error_scale`` over the rows seen so far)."""
+        n, s1, s2 = self._moments
+        n = np.maximum(n, 1.0)
+        spread = np.sqrt(np.maximum(s2 / n - (s1 / n) ** 2, 0.0))
+        return error_scale(self.sigma, spread)
+
+    def _scara_jacobian(self, y: np.ndarray, u: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+        """∂(one step)/∂y at the measured state y (6,), by central differences of σ-sized steps."""
+        from plant.scara import kernel as sk
+
+        F = np.zeros((6, 6))
+        a, b = np.zeros(6), np.zeros(6)
+        for j in range(6):
+            d = np.zeros(6)
+            d[j] = max(sigma[j], 1e-9)
+            sk.step(self.params, y + d, u, self.h, self.nsub, a)
+            sk.step(self.params, y - d, u, self.h, self.nsub, b)
+            F[:, j] = (a - b) / (2 * d[j])
+        return F
 
     def _scara_innov(self, U: np.ndarray, Y: np.ndarray) -> np.ndarray:
         from plant.scara import kernel as sk
@@ -216,10 +263,10 @@ class ModelMonitor:
             self._prev_y, self._prev_u = Y[i].copy(), U[i].copy()
         return out
 
-    def _push(self, z: np.ndarray) -> None:
-        for row in z:
+    def _push(self, e: np.ndarray) -> None:
+        """Innovations (n, n_y), SI, into the window; a check every ``STEP_S`` once it is half full."""
+        for row in e:
             self.buf[self.pos] = row
-            self.nis[self.pos] = row @ row
             self.pos = (self.pos + 1) % self.W
             self.filled = min(self.filled + 1, self.W)
             self.since += 1
@@ -230,30 +277,26 @@ class ModelMonitor:
     def _check(self) -> None:
         n = self.filled
         idx = (self.pos - n + np.arange(n)) % self.W
-        z = self.buf[idx]
-        ny = z.shape[1]
-        ratio = float(self.nis[idx].mean() / ny)
-        bound = 2.576 / np.sqrt(n)
-        zc = z - z.mean(axis=0)
-        var = np.maximum((zc**2).sum(axis=0), 1e-300)
-        outside = []
-        worst = np.zeros(ny)
-        for lag in range(1, LAGS + 1):
-            r = (zc[lag:] * zc[:-lag]).sum(axis=0) / var
-            outside.append(np.abs(r) > bound)
-            worst = np.maximum(worst, np.abs(r))
-        frac = float(np.mean(outside))
-        per = (z**2).mean(axis=0)
-        bad = ratio > NIS_RATIO or frac > WHITE_FRACTION
+        scale = self.scale()
+        st = stretch_check(self.buf[idx] / scale, self.innovation_std / scale, HORIZON_S, self.h)
+        peak = st["peak_ratio"]
+        # a pattern counts where the band test fails, as in the verdict's "white"; the part noise alone
+        # leaves (``noise_pattern``) adds in quadrature and is taken off
+        beyond = np.sqrt(np.maximum(st["pattern_ratio"] ** 2 - self.noise_pattern ** 2, 0.0))
+        pattern = np.where(st["autocorr_outside_band"] > BAND_FRACTION, beyond, 0.0)
+        ratio, pat = float(peak.max()), float(pattern.max())
+        bad = ratio > FAIL_RATIO or pat > PATTERN_MARGIN
         self.checked += 1
         self.flagged += int(bad)          # windows in excess, flag or not
-        self.flag = update_flag(self.flag, ratio, frac)
+        self.flag = update_flag(self.flag, ratio, pat)
         self.streak = self.flag.excess
         self.was_flagged = self.was_flagged or self.flag.flagged
-        order = np.argsort(-per)
-        self.last = {"nis_ratio": round(ratio, 3), "autocorr_outside_band": round(frac, 3),
-                     "channels": {c: {"power_ratio": round(float(p), 3), "max_autocorr": round(float(w), 3)}
-                                  for c, p, w in zip(self.names, per, worst)},
+        order = np.argsort(-np.maximum(peak / FAIL_RATIO, pattern / PATTERN_MARGIN))
+        self.last = {"peak_ratio": round(ratio, 3), "pattern_ratio": round(pat, 3),
+                     "channels": {c: {"peak_ratio": round(float(p), 3), "pattern_ratio": round(float(q), 3),
+                                      "autocorr_outside_band": round(float(a), 3), "white": bool(w)}
+                                  for c, p, q, a, w in zip(self.names, peak, beyond,
+                                                           st["autocorr_outside_band"], st["white"])},
                      "worst": [self.names[i] for i in order[:2]]}
         self.state = "missing-physics" if self.flag.flagged else "watching"
 
@@ -268,7 +311,8 @@ class ModelMonitor:
     def view(self) -> dict[str, Any]:
         msg = {
             "warming up": "Learning the sensor noise; the check starts after the first seconds.",
-            "watching": "The nominal model explains the measurements: innovations look like sensor noise.",
+            "watching": ("The nominal model explains the measurements: its one-step errors stay within the noise band "
+                     "and look like sensor noise (the analysis's rule on short windows)."),
             "ended": ("The run has ended; the nominal model's one-step errors stayed within the noise (a live "
                       "check of short windows: the analysis of the run also judges its free run and residual "
                       "patterns, and slow effects show only there)."),
@@ -284,16 +328,19 @@ class ModelMonitor:
                    + ": analyse it to find out what the model misses.")
         if self.state == "missing-physics":
             last = self.last
-            msg = (f"The model is missing something: over the last {WINDOW_S:g} s the model's one-step errors are "
-                   f"{np.sqrt(last['nis_ratio']):.1f}× what sensor noise explains"
-                   + (f" and correlated in time ({100 * last['autocorr_outside_band']:.0f} % of the autocorrelations "
-                      "outside the 99 % band)" if last["autocorr_outside_band"] > WHITE_FRACTION else "")
+            msg = (f"The model is missing something: over the last {WINDOW_S:g} s the model's one-step errors reach "
+                   f"{last['peak_ratio']:.1f}× what sensor noise explains (the analysis calls more than {FAIL_RATIO:g}× "
+                   f"a failure window)"
+                   + (f" and have a pattern in time {last['pattern_ratio']:.1f}× the noise (the analysis calls more than "
+                      f"{PATTERN_MARGIN:g}× not white)" if last["pattern_ratio"] > PATTERN_MARGIN else "")
                    + f"; worst in {', '.join(last['worst'])}. Analyse the run so far to find out what.")
         return {"state": self.state, "message": msg, "windows_checked": self.checked,
                 "windows_flagged": self.flagged, "consecutive": self.streak, "window_s": WINDOW_S,
                 "flag": {"flagged": self.flag.flagged, "excess_streak": self.flag.excess,
                          "clear_streak": self.flag.clear, "was_flagged": self.was_flagged},
                 "noise_std": dict(zip(self.names, map(float, getattr(self, "sigma", np.zeros(len(self.names)))))),
+                "rule": {"horizon_s": HORIZON_S, "fail_ratio": FAIL_RATIO, "pattern_margin": PATTERN_MARGIN,
+                         "clear_ratio": Hysteresis().clear_ratio, "clear_pattern": Hysteresis().clear_pattern},
                 "last": self.last, "session_id": getattr(self.exp, "session_id", None)}
 
 
