@@ -354,7 +354,7 @@ class AnalysisPage {
       this.params[e.effect] = e.params;
       const card = this.cards.get(e.effect);
       for (const [p, v] of Object.entries(e.params)) {
-        const input = card?.querySelector(`#sw-${e.effect}-${p}`);
+        const input = card?.querySelector(`#${CSS.escape(`sw-${e.effect}-${p}`)}`);   // user:NAME ids hold a colon
         if (input) input.value = Array.isArray(v) ? v.map((x) => Number(x.toPrecision(4))).join(', ') : Number(v.toPrecision(6));
       }
     }

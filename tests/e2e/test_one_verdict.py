@@ -112,8 +112,17 @@ def test_no_two_panels_disagree(server, page, records, name):
     if not j["explained"]:
         assert nominal["unexplained"] == a["unexplained"]["text"]
 
-    # the analysis's model: every panel says what the headline says
+    # the analysis's model: every panel says what the headline says; the switch applies the joint fit
+    # even over a value typed in before
     if a["verdict"]:
+        e0 = a["effects"][0]
+        p0, x0 = next((k, x) for k, x in e0["params"].items() if isinstance(x, (int, float)))
+        page.locator(f"li[data-effect='{e0['effect']}'] details.cand-params summary").click()
+        field = page.locator(f"[id='sw-{e0['effect']}-{p0}']")
+        field.fill(repr(1.5 * x0))
+        field.dispatch_event("change")
+        _drawn(page)
+        assert page.evaluate("window.armlab.analysis.sim.effects")[0]["params"][p0] == pytest.approx(1.5 * x0)
         page.click("#apply-verdict")
         _drawn(page)
     v = page.evaluate(READ)
