@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from e2ehelp import OPERATOR, shot
+from plant.rig import dumps_rig
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "analysis"))
 from verdict_corpus import CASES  # noqa: E402 (the record generators of tests/analysis/test_verdict.py)
@@ -25,8 +26,9 @@ from verdict_corpus import CASES  # noqa: E402 (the record generators of tests/a
 pytestmark = pytest.mark.browser
 
 # short records, one of each story: nothing missing (empty verdict), a library effect found (the
-# switch changes the model), and a finer beam the library cannot explain
-RECORDS = ("clean-closed-loop", "coulomb", "finer-beam")
+# switch changes the model), a finer beam the library cannot explain, and a slow friction the free run
+# finds (its joint fit differs from its value alone: the cards show both)
+RECORDS = ("clean-closed-loop", "coulomb", "finer-beam", "slow-viscous-heavy-arm")
 ANALYSIS_MS = 240_000
 
 READ = """() => {
@@ -82,16 +84,17 @@ def records(tmp_path_factory):
         rig, rec = CASES[name]()
         path = folder / f"{name}.csv"
         path.write_text(rec.to_csv_text())
-        out[name] = (rig.name, path)
+        rig_path = folder / f"{name}.toml"        # the case's own rig (the heavy arm is not a built-in)
+        rig_path.write_text(dumps_rig(rig))
+        out[name] = (rig_path, path)
     return out
 
 
 @pytest.mark.parametrize("name", RECORDS)
 def test_no_two_panels_disagree(server, page, records, name):
     rig, path = records[name]
-    with path.open("rb") as f:
-        imp = server.ok("POST", "/api/sessions/import", data={"rig_name": rig},
-                        files={"measurement": (path.name, f, "text/csv")})
+    imp = server.ok("POST", "/api/sessions/import", files={
+        "measurement": (path.name, path.read_bytes(), "text/csv"), "rig": (rig.name, rig.read_bytes(), "application/toml")})
     page.goto(server.url(f"/#/analysis/{imp['id']}", OPERATOR))
     _drawn(page)
     a = json.loads(page.evaluate("JSON.stringify(window.armlab.analysis.result)"))
@@ -136,12 +139,17 @@ def test_no_two_panels_disagree(server, page, records, name):
     # the switch applied the joint fit; a card whose value alone differs shows both
     joint = {e["effect"]: e["params"] for e in a["effects"]}
     assert {e["effect"]: e["params"] for e in v["sent"]} == joint
+    solos = 0
     for c in a["candidates"]:
         solo = page.locator(f"#candidates li[data-effect='{c['effect']}'] .cand-solo, "
                             f"#candidates-other li[data-effect='{c['effect']}'] .cand-solo")
         if "solo_params" in c:
             assert json.loads(solo.get_attribute("data-joint")) == joint[c["effect"]]
             assert json.loads(solo.get_attribute("data-solo")) == c["solo_params"]
+            assert "fitted alone" in solo.inner_text()
+            solos += 1
         else:
             assert solo.count() == 0
+    if name == "slow-viscous-heavy-arm":     # the corpus's case whose joint fit moves the friction (test_verdict)
+        assert solos >= 1
     shot(page, f"one-verdict-{name}", full_page=True)
