@@ -60,7 +60,7 @@ import numpy as np
 from scipy.optimize import lsq_linear
 
 from analysis.discover import CHANNEL_MARGIN, NEGLIGIBLE, NOISE_MARGIN
-from analysis.residuals import FAIL_RATIO, correlations, failure_windows
+from analysis.residuals import CONFIDENCE_Z, FAIL_RATIO, band_ratio, correlations, failure_windows
 from plant.effects import Effect
 
 EXPLAINED_MARGIN = NOISE_MARGIN * 1.5  # the whole k-step error: at most this × the noise floor …
@@ -70,8 +70,9 @@ PATTERN_MARGIN = 0.5           # a detectable pattern matters when its RMS excee
 AR_ORDER = 20
 FIR_LAGS = 50
 SETTLE_TAUS = 3.0
+MAX_LAG = 50                   # the band test's lags (``analysis.residuals.correlations``)
 __all__ = ["FAIL_RATIO", "Verdict", "judge", "kstep_failures", "residual_summary", "free_run_check",
-           "startup", "prediction_within_noise", "unexplained"]
+           "startup", "prediction_within_noise", "stretch_check", "unexplained"]
 SETTLE_MAX_S = 1.5
 PARAM_SIGMAS = 3.0
 PARAM_REL_FLOOR = 0.01  # … or 1 % of the value, whichever is wider (the k-step σ is optimistic: see free_run_check)
@@ -173,6 +174,31 @@ def residual_summary(family, ev, start: int, corr: dict | None = None) -> dict:
     return out
 
 
+def stretch_check(err: np.ndarray, band: np.ndarray, width: float, h: float) -> dict:
+    """The verdict's rule on one stretch of errors, as arrays per channel (the live monitor's window).
+
+    ``err`` (n, n_y): errors over the error scale s_c (``analysis.data.error_scale``); ``band`` (n_y,):
+    their RMS under noise alone (1 for the k-step errors; for one-step innovations, the filter's
+    innovation standard deviation over s_c). Returns ``peak_ratio`` (n_y,), the largest moving RMS over
+    ``width`` s in band units (a failure window where it exceeds ``FAIL_RATIO``: :func:`kstep_failures`);
+    ``autocorr_outside_band`` (n_y,), the share of lags 1…``MAX_LAG`` outside the 99 % band;
+    ``pattern_ratio`` (n_y,), the RMS of the AR(``AR_ORDER``)-predictable part over s_c; and ``white``
+    (n_y,) bool, decided as :func:`residual_summary` decides it (the band test fails **and** the pattern
+    exceeds ``PATTERN_MARGIN``).
+    """
+    err = np.asarray(err, float)
+    n, ny = err.shape
+    peak = band_ratio(err, np.asarray(band, float), width, h).max(axis=0)
+    x = err - err.mean(axis=0)
+    var = np.maximum((x * x).sum(axis=0), 1e-300)
+    lags = min(MAX_LAG, n - 1)
+    bound = CONFIDENCE_Z / np.sqrt(n)
+    outside = np.mean([np.abs((x[k:] * x[:-k]).sum(axis=0) / var) > bound for k in range(1, lags + 1)], axis=0)
+    pattern = np.array([_ar_pattern(err[:, j]) for j in range(ny)])
+    white = (outside <= BAND_FRACTION) | (pattern <= PATTERN_MARGIN)
+    return {"peak_ratio": peak, "autocorr_outside_band": outside, "pattern_ratio": pattern, "white": white}
+
+
 # --------------------------------------------------------------------------- free run
 def _free_run_columns(family, effects, fits, ctx, x0, start, run, r0):
     """Sensitivity columns of the normalised free-run error: initial state (free), fitted parameters (per σ)."""
@@ -222,7 +248,8 @@ def free_run_check(family, ev, fits, ctx, start: int, suspects=()) -> dict:
 
     Returns {"channels": {c: RMS ratio to s_c}, "peak_ratio", "failures": windows,
     "uncorrected": {c: RMS ratio before the correction}, "within_noise": bool,
-    "parameters": {effect: shift in σ}, "suspects": [...]}. ``fits``: the verdict's
+    "parameters": {effect: shift in σ}, "suspects": [...], "_error": the corrected error (n − start, n_y)
+    over s_c, which :func:`judge` moves to ``Verdict.free_run_error``}. ``fits``: the verdict's
     ``discover.Fit`` s. ``suspects``: signatures tried, when the free run fails, one at a
     time as one more column of the correction (linearised at the signature's probe and
     bounded by its bounds); those that bring the free run within the noise are listed,
@@ -274,7 +301,8 @@ def free_run_check(family, ev, fits, ctx, start: int, suspects=()) -> dict:
                               "vector": [float(x) for x in probe * ds[-1]],
                               "free_run_ratio": round(float(np.max(np.sqrt(np.mean(rs * rs, axis=0)))), 4)})
         found.sort(key=lambda x: x["free_run_ratio"])
-    return {"channels": {c: round(float(v), 4) for c, v in zip(d.outputs, ratio)},
+    return {"_error": r,  # the corrected error (n − start, n_y) over s_c: the free-run curves (``Verdict.free_run_error``)
+            "channels": {c: round(float(v), 4) for c, v in zip(d.outputs, ratio)},
             "uncorrected": {c: round(float(v), 4) for c, v in zip(d.outputs, np.sqrt(np.mean(r0 * r0, axis=0)))},
             "peak_ratio": round(max([w["peak_ratio"] for w in fails], default=float(np.max(ratio))), 3),
             "failures": fails, "within_noise": not fails, "parameters": shifts, "suspects": found}
@@ -293,11 +321,18 @@ class Verdict:
     free_run: dict
     residuals: dict
     extra: dict = field(default_factory=dict)
+    free_run_error: np.ndarray | None = field(default=None, repr=False, compare=False)
 
-    def to_json(self) -> dict:
-        return {"explained": self.explained, "reasons": list(self.reasons),
-                "startup": {k: v for k, v in self.startup.items() if k != "index"},
-                "prediction": self.prediction, "free_run": self.free_run}
+    def to_json(self, whole: bool = False) -> dict:
+        """The JSON's ``judgement``; ``whole``: with the k-step ``failures`` and the ``residuals`` too (which
+        the analysis JSON gives at its top level), so that one object carries every panel's message."""
+        out = {"explained": self.explained, "reasons": list(self.reasons),
+               "startup": {k: v for k, v in self.startup.items() if k != "index"},
+               "prediction": self.prediction, "free_run": self.free_run}
+        if whole:
+            out["failures"] = self.failures
+            out["residuals"] = self.residuals
+        return out
 
 
 def prediction_within_noise(ev, noise_floor) -> tuple[bool, dict]:
@@ -323,6 +358,7 @@ def judge(family, ev, noise_floor, fits=(), ctx=None, terms=None, suspects=()) -
     fails = kstep_failures(family, ev, i0)
     res = residual_summary(family, ev, i0)
     fr = free_run_check(family, ev, list(fits), ctx, i0, suspects)
+    free_err = fr.pop("_error")
     reasons = []
     if not ok_pred:
         reasons.append("prediction")
@@ -336,7 +372,7 @@ def judge(family, ev, noise_floor, fits=(), ctx=None, terms=None, suspects=()) -
         reasons.append("residual_input")
     if terms:
         reasons.append("terms")
-    return Verdict(not reasons, tuple(reasons), st, pred, fails, fr, res)
+    return Verdict(not reasons, tuple(reasons), st, pred, fails, fr, res, free_run_error=free_err)
 
 
 # --------------------------------------------------------------------------- in words (spec §3.1)
