@@ -38,6 +38,7 @@ from analysis.scara import ScaraFamily, torque_residual
 from analysis.signatures import SIGNATURES
 from analysis.signatures.base import window_torque
 from plant.effects import Effect, get_effect
+from plant.effects.user import dumps_effects, merge_effects, rig_effects
 from plant.flexarm.structure import nominal_structure
 from plant.measurement import Record
 from plant.rig import FlexArmRig, Rig
@@ -189,6 +190,13 @@ class AnalysisResult:
             out["terms_error"] = self.extra["terms_error"]
         if "terms_s" in self.extra:
             out["terms_s"] = round(self.extra["terms_s"], 3)
+        if self.extra.get("user_effects"):
+            # the user effects this analysis fitted, as a file (spec §3.2): the page's switches send it along
+            # so that a stored result still simulates after a restart, and "save into a rig version" starts here
+            ues = self.extra["user_effects"]
+            fitted = {f.sig.id: f.params for f in [*disc.candidates, *disc.verdict]}
+            out["user_effects"] = {"ids": [u.id for u in ues], "toml": dumps_effects(ues),
+                                   "fitted_toml": dumps_effects(ues, fitted)}
         out["evaluations"] = disc.evaluations
         out["elapsed_s"] = round(self.elapsed_s, 3)
         return out
@@ -355,7 +363,9 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     """Compare the rig's model with a record and find the missing effects (spec §3).
 
     ``user_effects``: ``plant.effects.user.UserEffect`` s (spec §3.2), fitted,
-    screened and laddered with the library. ``terms``: when the record is not
+    screened and laddered with the library, beside those the rig file carries
+    (its ``[effect.NAME]`` tables: a rig version saved with a user effect; one
+    given here replaces the rig's of the same name). ``terms``: when the record is not
     explained, search the form of the missing term (``analysis.terms``).
 
     Raises
@@ -366,6 +376,7 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     progress = progress or (lambda f, m: None)
     t0 = time.perf_counter()
     progress(0.0, "checking the record")
+    user_effects = merge_effects(rig_effects(rig), user_effects)
     record, span = _most_excited(record, rig)
     data = prepare(rig, record)
     if isinstance(rig, FlexArmRig):
@@ -413,6 +424,7 @@ def analyze(rig: Rig, record: Record, progress: Progress | None = None, workers:
     if span:
         extra["span"] = span
     extra["_signatures"] = sigs
+    extra["user_effects"] = list(user_effects)
     res = AnalysisResult(rig, data, family, disc, structure, time.perf_counter() - t0, ctx, extra)
     if not extra.get("terms"):  # the judgement made on the way is the final one (terms would add a reason)
         res._judgement = judged

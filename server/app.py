@@ -229,14 +229,14 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
                                 headers={"Retry-After": "2"})
 
     from server.analysis_jobs import JobNotFound
-    from server.routes import analysis, drivers, estop, experiments, identify, rigs, status, telemetry, viser
+    from server.routes import analysis, drivers, effects, estop, experiments, identify, rigs, status, telemetry, viser
 
     @app.exception_handler(JobNotFound)
     async def _no_job(request: Request, exc: JobNotFound) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=404)
 
     for r in (status.router, rigs.router, drivers.router, experiments.router, estop.router, telemetry.router,
-              viser.router, analysis.router, identify.router):
+              viser.router, analysis.router, effects.router, identify.router):
         app.include_router(r)
     app.state.store = None
     app.state.view3d = None

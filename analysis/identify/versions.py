@@ -24,8 +24,9 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping
 
+from plant.effects.user import RIG_TABLE, UserEffect, check_on_rig, effect_table, rig_effects
 from plant.errors import InputError
-from plant.rig import Rig, dumps_rig, loads_rig, rig_digest, rig_to_dict, with_values
+from plant.rig import Rig, dumps_rig, loads_rig, parse_rig, rig_digest, rig_to_dict, with_values
 
 _NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
 _DIGEST = re.compile(r"^[0-9a-f]{16}$")
@@ -127,21 +128,40 @@ class RigVersions:
         return sorted(out, key=lambda m: m.get("created_at", ""), reverse=True)
 
     def accept(self, base: Rig, updates: Mapping[str, Any], *, note: str = "",
-               source: Mapping[str, Any] | None = None) -> tuple[Rig, dict[str, Any]]:
-        """A new version: ``base`` with the dotted-key ``updates`` (validated), made current.
+               source: Mapping[str, Any] | None = None, effects: list[UserEffect] = ()) -> tuple[Rig, dict[str, Any]]:
+        """A new version: ``base`` with the dotted-key ``updates`` (validated) and the user ``effects``
+        (spec §3.2, stored as its ``[effect.NAME]`` tables, replacing those of the same name), made current.
 
         The base is stored too (without becoming current) so the new version's
         parent can always be read back.
         """
-        if not updates:
-            raise InputError("updates: empty; name at least one dotted key to change (e.g. 'tip.mass')")
+        if not updates and not effects:
+            raise InputError("updates: empty; name at least one dotted key to change (e.g. 'tip.mass') "
+                             "or a user effect to store")
         for key in updates:
             if key not in known_keys(base):
                 raise InputError(f"updates: {key!r} is not a key of this rig file's model "
                                  f"(a typo would become an unused extra key); e.g. 'tip.mass', 'hub.inertia'")
-        new = with_values(base, dict(updates))
+        new = with_values(base, dict(updates)) if updates else base
+        if effects:
+            new = with_effects(new, effects)
         if new.name != base.name:
             raise InputError(f"updates: rig.name cannot change in a new version ({base.name!r} → {new.name!r})")
         parent = self.add(base, make_current=False, note="base of an accepted correction")
-        meta = self.add(new, parent=parent["digest"], note=note, updates=updates, source=source)
+        meta = self.add(new, parent=parent["digest"], note=note,
+                        updates={**updates, **{f"{RIG_TABLE}.{e.name}": effect_table(e) for e in effects}},
+                        source=source)
         return new, meta
+
+
+def with_effects(rig: Rig, effects: list[UserEffect]) -> Rig:
+    """``rig`` with these user effects in its ``[effect.NAME]`` tables (same name: replaced), checked on it."""
+    for ue in effects:
+        check_on_rig(ue, rig)
+    doc = rig_to_dict(rig)
+    tables = dict(doc.get(RIG_TABLE) or {})
+    tables.update({ue.name: effect_table(ue) for ue in effects})
+    doc[RIG_TABLE] = tables
+    new = parse_rig(doc)
+    rig_effects(new)  # what is stored loads again
+    return new

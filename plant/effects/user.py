@@ -55,6 +55,7 @@ from numba import njit
 
 from plant.effects.base import EffectDef, ParamDef, constant
 from plant.errors import InputError
+from plant.tomlio import dumps_toml
 
 FUNCTIONS = {"sin": 1, "cos": 1, "tan": 1, "exp": 1, "log": 1, "sqrt": 1, "abs": 1, "sign": 1, "tanh": 1,
              "min": 2, "max": 2}
@@ -65,6 +66,20 @@ ARM_ENTERS = ("hub_torque", "delivered_torque")
 SCARA_ENTERS = ("joint1_torque", "joint2_torque", "joint3_force")
 MAX_NODES = 512
 MAX_DEPTH = 64
+
+
+class EffectError(InputError):
+    """A refused effect table or expression: the message, and the field (``expression``, ``enters``,
+    ``params.c`` …), the offending token and its 1-based column where there is one (the dashboard's
+    editor marks that field)."""
+
+    def __init__(self, message: str, field: str | None = None, token: str | None = None,
+                 column: int | None = None):
+        super().__init__(message)
+        self.field, self.token, self.column = field, token, column
+
+    def to_json(self) -> dict:
+        return {"field": self.field, "message": str(self), "token": self.token, "column": self.column}
 
 # --------------------------------------------------------------------------- tokenizer
 _TOKEN = re.compile(r"\s*(?:(?P<num>(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?)|(?P<name>[A-Za-z_][A-Za-z0-9_]*)"
@@ -91,7 +106,8 @@ def tokenize(text: str) -> list[Token]:
             continue
         m = _TOKEN.match(text, i)
         if m is None or m.end() == i:
-            raise InputError(f"expression {text!r}: unexpected character {text[i]!r} at column {i + 1}")
+            raise EffectError(f"expression {text!r}: unexpected character {text[i]!r} at column {i + 1}",
+                              "expression", text[i], i + 1)
         kind = m.lastgroup
         start = m.start(kind)
         out.append(Token(kind, m.group(kind), start))
@@ -114,9 +130,10 @@ class _Parser:
         self.symbols = symbols
         self.depth = 0
 
-    def err(self, tok: Token, why: str) -> InputError:
+    def err(self, tok: Token, why: str) -> EffectError:
         what = "the end of the expression" if tok.kind == "end" else f"token {tok.text!r}"
-        return InputError(f"expression {self.text!r}: {what} at column {tok.pos + 1}: {why}")
+        return EffectError(f"expression {self.text!r}: {what} at column {tok.pos + 1}: {why}", "expression",
+                           tok.text or None, tok.pos + 1)
 
     @property
     def tok(self) -> Token:
@@ -334,12 +351,12 @@ def _symbol_code(name: str, rig) -> int:
         i = int(m.group(2))
         n = rig.model.modes
         if i > n:
-            raise InputError(f"symbol {name!r}: the rig's model has {n} bending modes (q1…q{n})")
+            raise EffectError(f"symbol {name!r}: the rig's model has {n} bending modes (q1…q{n})", "expression", name)
         return (S_QDOT if m.group(3) else S_Q) + i - 1
     k = int(m.group(5))
     ng = len(rig.gauges.positions)
     if k > ng:
-        raise InputError(f"symbol {name!r}: the rig has {ng} strain gauges (eps1…eps{ng})")
+        raise EffectError(f"symbol {name!r}: the rig has {ng} strain gauges (eps1…eps{ng})", "expression", name)
     return S_EPS + k - 1
 
 
@@ -351,15 +368,15 @@ def target_code(enters: str, rig) -> int:
     chans = ("theta", "theta_dot") + tuple(f"eps{k + 1}" for k in range(len(rig.gauges.positions)))
     if enters in chans:
         return T_CHANNEL + chans.index(enters)
-    raise InputError(f"enters = {enters!r}: expected hub_torque, delivered_torque or a measured channel "
-                     f"({', '.join(chans)})")
+    raise EffectError(f"enters = {enters!r}: expected hub_torque, delivered_torque or a measured channel "
+                      f"({', '.join(chans)})", "enters", enters)
 
 
 def compile_term(tree, params: Mapping[str, float], enters: str, rig, label: str) -> UserTerm:
     """The kernel form of a tree with its parameter values substituted."""
     if rig.kind != "flexible_arm":
-        raise InputError(f"effect {label!r}: user terms are simulated on the flexible arm only "
-                         "(the SCARA kernel takes none yet)")
+        raise EffectError(f"effect {label!r}: user terms are simulated on the flexible arm only "
+                          "(the SCARA kernel takes none yet)", "enters")
     op, a, b, val = [], [], [], []
 
     def emit(o, ia=0, ib=0, v=0.0) -> int:
@@ -368,7 +385,7 @@ def compile_term(tree, params: Mapping[str, float], enters: str, rig, label: str
         b.append(ib)
         val.append(float(v))
         if len(op) > MAX_NODES:
-            raise InputError(f"effect {label!r}: expression longer than {MAX_NODES} nodes")
+            raise EffectError(f"effect {label!r}: expression longer than {MAX_NODES} nodes", "expression")
         return len(op) - 1
 
     def walk(t) -> int:
@@ -519,9 +536,9 @@ class UserEffect:
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_]{0,63}$")
 
 
-def _number(where: str, v) -> float:
+def _number(where: str, v, field: str) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise InputError(f"{where} = {v!r}: expected a finite number")
+        raise EffectError(f"{where} = {v!r}: expected a finite number", field)
     return float(v)
 
 
@@ -529,52 +546,56 @@ def user_effect(name: str, table: Mapping[str, Any], kind: str = "flexible_arm",
     """Check one effect table (spec §3.2) and parse its expression."""
     where = f"{source + ': ' if source else ''}effect.{name}"
     if not _NAME.match(name):
-        raise InputError(f"{where}: the name must start with a letter and hold letters, digits or '_'")
+        raise EffectError(f"{where}: the name must start with a letter and hold letters, digits or '_'", "name")
     if not isinstance(table, Mapping):
         raise InputError(f"{where}: expected a table")
     known = {"physics", "enters", "expression", "params", "bounds"}
     for k in table:
         if k not in known:
-            raise InputError(f"{where}.{k}: unknown key; expected {', '.join(sorted(known))}")
+            raise EffectError(f"{where}.{k}: unknown key; expected {', '.join(sorted(known))}", k)
     for k in ("enters", "expression"):
         if not isinstance(table.get(k), str) or not table[k].strip():
-            raise InputError(f"{where}.{k}: missing or not a string")
+            raise EffectError(f"{where}.{k}: missing or not a string", k)
     physics = table.get("physics", "")
     if not isinstance(physics, str):
-        raise InputError(f"{where}.physics: expected a string")
+        raise EffectError(f"{where}.physics: expected a string", "physics")
     enters = table["enters"].strip()
     allowed = ARM_ENTERS if kind == "flexible_arm" else SCARA_ENTERS
     chan = re.compile(r"^(theta|theta_dot|eps[1-9][0-9]*)$" if kind == "flexible_arm"
                       else r"^(theta1|theta2|d3|theta1_dot|theta2_dot|d3_dot)$")
     if enters not in allowed and not chan.match(enters):
-        raise InputError(f"{where}.enters = {enters!r}: expected {', '.join(allowed)} or a measured channel")
+        raise EffectError(f"{where}.enters = {enters!r}: expected {', '.join(allowed)} or a measured channel",
+                          "enters", enters)
     params = table.get("params", {})
     if not isinstance(params, Mapping):
-        raise InputError(f"{where}.params: expected a table of initial values")
+        raise EffectError(f"{where}.params: expected a table of initial values", "params")
     pv = {}
     for k, v in params.items():
         if not _NAME.match(k) or SymbolSet(kind).allows(k) or k in FUNCTIONS:
-            raise InputError(f"{where}.params.{k}: not a usable parameter name (a symbol, a function or not an "
-                             "identifier)")
-        pv[k] = _number(f"{where}.params.{k}", v)
+            why = ("a symbol of the grammar" if SymbolSet(kind).allows(k) else "a function" if k in FUNCTIONS
+                   else "not an identifier")
+            raise EffectError(f"{where}.params.{k}: {k!r} is not a usable parameter name ({why})", f"params.{k}", k)
+        pv[k] = _number(f"{where}.params.{k}", v, f"params.{k}")
     bounds = table.get("bounds", {})
     if not isinstance(bounds, Mapping):
-        raise InputError(f"{where}.bounds: expected a table of [low, high] pairs")
+        raise EffectError(f"{where}.bounds: expected a table of [low, high] pairs", "bounds")
     bv = {}
     for k, v in bounds.items():
         if k not in pv:
-            raise InputError(f"{where}.bounds.{k}: no parameter {k!r} in params")
+            raise EffectError(f"{where}.bounds.{k}: no parameter {k!r} in params", f"bounds.{k}", k)
         if not isinstance(v, (list, tuple)) or len(v) != 2:
-            raise InputError(f"{where}.bounds.{k} = {v!r}: expected [low, high]")
-        lo, hi = _number(f"{where}.bounds.{k}[0]", v[0]), _number(f"{where}.bounds.{k}[1]", v[1])
+            raise EffectError(f"{where}.bounds.{k} = {v!r}: expected [low, high]", f"bounds.{k}")
+        lo, hi = (_number(f"{where}.bounds.{k}[0]", v[0], f"bounds.{k}"),
+                  _number(f"{where}.bounds.{k}[1]", v[1], f"bounds.{k}"))
         if not lo < hi:
-            raise InputError(f"{where}.bounds.{k} = {list(v)!r}: low must be below high")
+            raise EffectError(f"{where}.bounds.{k} = {list(v)!r}: low must be below high", f"bounds.{k}")
         if not lo <= pv[k] <= hi:
-            raise InputError(f"{where}.params.{k} = {pv[k]:g}: outside its bounds [{lo:g}, {hi:g}]")
+            raise EffectError(f"{where}.params.{k} = {pv[k]:g}: outside its bounds [{lo:g}, {hi:g}]", f"params.{k}")
         bv[k] = (lo, hi)
     for k in pv:
         if k not in bv:
-            raise InputError(f"{where}.bounds.{k}: missing; every parameter needs [low, high] (they bound the fit)")
+            raise EffectError(f"{where}.bounds.{k}: missing; every parameter needs [low, high] (they bound the fit)",
+                              f"bounds.{k}")
     tree = parse_expression(table["expression"], pv, kind)
     return UserEffect(name, physics, enters, table["expression"], tree, pv, bv, kind, source)
 
@@ -610,3 +631,67 @@ def term_effect(name: str, expression: str, enters: str, physics: str, scale: fl
              "params": {"c": 0.0}, "bounds": {"c": [-bound, bound]}}
     ue = user_effect(name, table)
     return replace(ue, params={"c": scale})
+
+
+# --------------------------------------------------------------------------- writing, rig files
+def effect_table(ue: UserEffect, values: Mapping[str, float] | None = None) -> dict:
+    """The ``[effect.NAME]`` table of ``ue`` (spec §3.2), with ``values`` (fitted ones) as the initial values.
+
+    A value outside the bounds is clipped into them, so the table always loads again.
+    """
+    vals = dict(ue.params)
+    for k, v in (values or {}).items():
+        if k in vals:
+            lo, hi = ue.bounds[k]
+            vals[k] = min(max(float(v), lo), hi)
+    out: dict = {}
+    if ue.physics:
+        out["physics"] = ue.physics
+    out.update(enters=ue.enters, expression=ue.expression, params=vals,
+               bounds={k: [float(lo), float(hi)] for k, (lo, hi) in ue.bounds.items()})
+    return out
+
+
+def dumps_effects(effects, values: Mapping[str, Mapping[str, float]] | None = None) -> str:
+    """A user effect file's TOML text holding ``effects`` (``values``: id → parameters to start from)."""
+    values = values or {}
+    lines = []
+    for ue in effects:
+        body = dumps_toml({"t": effect_table(ue, values.get(ue.id))}).split("\n", 1)[1]
+        lines.append(f"[effect.{ue.name}]\n{body}")
+    return "\n".join(lines)
+
+
+RIG_TABLE = "effect"  # a rig file's [effect.NAME] tables: user effects stored with a rig version
+
+
+def rig_effects(rig) -> list[UserEffect]:
+    """The user effects a rig file carries (its ``[effect.NAME]`` tables, kept in ``rig.extras``), checked.
+
+    A rig version saved from the dashboard holds the effects fitted on a session, their fitted values
+    as the initial ones; every analysis of that rig starts from them (``analysis.api.analyze``).
+    """
+    tables = rig.extras.get(RIG_TABLE) if rig.extras else None
+    if not tables:
+        return []
+    if not isinstance(tables, Mapping):
+        raise EffectError(f"rig {rig.name!r}: [{RIG_TABLE}] must hold [effect.NAME] tables", "name")
+    return [user_effect(n, t, rig.kind, source=f"rig {rig.name}") for n, t in tables.items()]
+
+
+def check_on_rig(ue: UserEffect, rig) -> UserTerm:
+    """Refuse what parses but cannot run on ``rig`` (a mode or gauge it lacks, ``t`` …): compile it."""
+    if rig.kind != ue.kind:
+        raise EffectError(f"effect {ue.id!r} is written for a {ue.kind} rig, not for {rig.name!r} ({rig.kind})",
+                          "enters")
+    return ue.term(ue.params, rig)
+
+
+def merge_effects(*groups) -> list[UserEffect]:
+    """User effects of several sources in order, a later one replacing an earlier one of the same name."""
+    out: dict[str, UserEffect] = {}
+    for g in groups:
+        for ue in g:
+            out.pop(ue.name, None)
+            out[ue.name] = ue
+    return list(out.values())

@@ -57,6 +57,8 @@ class SimulateIn(BaseModel):
         "examples": [{"effects": [{"effect": "hub_coulomb_friction", "params": {"torque": 0.05}}]}]})
 
     effects: list[EffectIn] = Field(default_factory=list, max_length=12)
+    user_effects: str | None = Field(None, max_length=20000,
+                                     description="the file (spec §3.2) of the user: effects named in effects")
 
 
 class ProgrammeIn(BaseModel):
@@ -83,6 +85,32 @@ class AnalysisIn(BaseModel):
                                 description="a user effect file's TOML text ([effect.NAME] tables, spec §3.2)")
 
 
+def _version_effects(request: Request, session_id: str) -> list:
+    """The user effects of the current version of the session's rig (``/api/rig-versions``): a user effect
+    saved into a rig version is where every later analysis of that rig starts (the session's own rig file,
+    as run, brings its effects too: ``analysis.api.analyze``)."""
+    from analysis.identify.versions import RigVersions
+    from plant.effects.user import rig_effects
+
+    store = getattr(request.app.state, "store", None)
+    if store is None:
+        return []
+    info = store.get_session(session_id)
+    current = RigVersions(request.app.state.settings.data_dir / "rigs").current(info["rig"])
+    if current is None or current[0].kind != info.get("rig_kind", current[0].kind):
+        return []
+    return rig_effects(current[0])
+
+
+def _register(res, text: str | None) -> None:
+    """Register the user effects a switch names (their file comes with it: a stored result survives restarts)."""
+    if text:
+        from plant.effects import register_user
+        from plant.effects.user import load_effects
+
+        register_user(load_effects(text, res.rig.kind, source="user_effects"))
+
+
 @router.post("/api/sessions/{session_id}/analysis", status_code=status.HTTP_202_ACCEPTED,
              responses=responses(400, 401, 404, 422, 429, 503),
              summary="analyse a session (live or imported): returns a job")
@@ -90,11 +118,12 @@ def start_analysis(session_id: str, request: Request, who: Viewer, body: Analysi
     """The operator's result is stored with the session; a viewer's is shown but not stored.
 
     ``body.effects``: user effects (spec §3.2) fitted beside the library."""
-    from plant.effects.user import load_effects
+    from plant.effects.user import load_effects, merge_effects
     from server.analysis_jobs import QueueFull
 
     user = load_effects(body.effects, source="effects") if body and body.effects else []  # 422 naming the token
     with _session_404():
+        user = merge_effects(_version_effects(request, session_id), user)
         try:
             return _jobs(request).start(session_id, keep=who.is_operator, user_effects=user).view()
         except QueueFull as exc:
@@ -128,6 +157,7 @@ def simulate(session_id: str, body: SimulateIn, request: Request, _: Viewer) -> 
 
     with _session_404():
         res = _jobs(request).result_for(session_id)
+    _register(res, body.user_effects)
     effects = [Effect(e.effect, e.params) for e in body.effects]
     apply_effects(res.rig, effects)  # 422 naming the effect and parameter before anything runs
     return json_response(simulate_choice(res, effects))
@@ -149,6 +179,7 @@ def ghost(session_id: str, body: SimulateIn, request: Request, _: Operator) -> d
         raise InputError("the 3D view is not running on this server")
     with _session_404():
         res = _jobs(request).result_for(session_id)
+    _register(res, body.user_effects)
     effects = [Effect(e.effect, e.params) for e in body.effects]
     apply_effects(res.rig, effects)
     kind, t, states = ghost_states(res, effects)

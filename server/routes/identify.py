@@ -21,6 +21,7 @@ import numpy as np
 from fastapi import APIRouter, Body, HTTPException, Query, Request
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, StrictStr
 
+from plant.effects.user import load_effects
 from plant.rig import dumps_rig, loads_rig
 from server.auth import Operator, Viewer
 from server.experiments import json_response
@@ -43,10 +44,12 @@ class IdentifyBody(BaseModel):
 class AcceptBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    updates: dict[str, StrictInt | Num | StrictStr | list[Num]] = Field(max_length=200, description="dotted rig keys → new values, e.g. {'tip.mass': 0.13}")
+    updates: dict[str, StrictInt | Num | StrictStr | list[Num]] = Field(default_factory=dict, max_length=200, description="dotted rig keys → new values, e.g. {'tip.mass': 0.13}")
     session_id: str | None = Field(None, description="base: the rig version this session ran with")
     base_digest: str | None = Field(None, description="base: a stored version (default: the current one)")
     note: str = Field("", max_length=2000)
+    effects: str | None = Field(None, max_length=20000,
+                                description="user effects (spec §3.2 file text) to store as the version's [effect.NAME] tables")
 
 
 def _store(request: Request) -> Any:
@@ -168,7 +171,8 @@ def accept(name: str, body: AcceptBody, request: Request, who: Operator) -> dict
     if base.name != name:
         raise HTTPException(422, [{"loc": ["body", "session_id"], "type": "value_error",
                                    "msg": f"the base rig is {base.name!r}, not {name!r}"}])
-    new, meta = vs.accept(base, body.updates, note=body.note, source=source)
+    effects = load_effects(body.effects, base.kind, source="effects") if body.effects else []
+    new, meta = vs.accept(base, body.updates, note=body.note, source=source, effects=effects)
     old_text, new_text = dumps_rig(base), dumps_rig(new)
     diff = "".join(difflib.unified_diff(old_text.splitlines(True), new_text.splitlines(True),
                                         f"{name}.{meta['parent']}.toml", f"{name}.{meta['digest']}.toml"))
