@@ -38,7 +38,7 @@ from analysis.scara import ScaraFamily, torque_residual
 from analysis.signatures import SIGNATURES
 from analysis.signatures.base import window_torque
 from plant.effects import Effect, get_effect
-from plant.effects.user import dumps_effects, merge_effects, rig_effects
+from plant.effects.user import dumps_effects, effect_table, merge_effects, rig_effects
 from plant.flexarm.structure import nominal_structure
 from plant.measurement import Record
 from plant.rig import FlexArmRig, Rig
@@ -196,7 +196,8 @@ class AnalysisResult:
             ues = self.extra["user_effects"]
             fitted = {f.sig.id: f.params for f in [*disc.candidates, *disc.verdict]}
             out["user_effects"] = {"ids": [u.id for u in ues], "toml": dumps_effects(ues),
-                                   "fitted_toml": dumps_effects(ues, fitted)}
+                                   "fitted_toml": dumps_effects(ues, fitted),
+                                   "tables": {u.name: effect_table(u) for u in ues}}
         out["evaluations"] = disc.evaluations
         out["elapsed_s"] = round(self.elapsed_s, 3)
         return out

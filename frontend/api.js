@@ -269,7 +269,9 @@ async function parse(res) {
 // Each resolves to the server's JSON and rejects with ApiError in the server's words.
 
 /** Start analysing a session (live or imported) → the job {id, state, progress, message}. @param {Api} api @param {string} sessionId */
-export function startAnalysis(api, sessionId) { return api.post(`/api/sessions/${sessionId}/analysis`); }
+export function startAnalysis(api, sessionId, effects) {
+  return api.post(`/api/sessions/${sessionId}/analysis`, effects ? { effects } : undefined);   // effects: a §3.2 file's text
+}
 
 /** A job's progress, and its result (spec §3 JSON) once done. @param {Api} api @param {string} jobId */
 export function analysisJob(api, jobId) { return api.get(`/api/analysis/${jobId}`); }
@@ -281,12 +283,19 @@ export function analysisSeries(api, jobId, points = 3000) { return api.get(`/api
  * The model with exactly these effects on the session (the effect switches): fit, failures, curves.
  * @param {Api} api @param {string} sessionId @param {{effect: string, params: object}[]} effects @param {AbortSignal} [signal]
  */
-export function simulateEffects(api, sessionId, effects, signal) {
-  return api.post(`/api/sessions/${sessionId}/simulate`, { effects }, { signal });
+export function simulateEffects(api, sessionId, effects, signal, userEffects) {
+  return api.post(`/api/sessions/${sessionId}/simulate`, withUser({ effects }, effects, userEffects), { signal });
 }
 
 /** Draw that model as the 3D view's translucent ghost while the session is followed. */
-export function setGhost(api, sessionId, effects) { return api.post(`/api/sessions/${sessionId}/ghost`, { effects }); }
+export function setGhost(api, sessionId, effects, userEffects) {
+  return api.post(`/api/sessions/${sessionId}/ghost`, withUser({ effects }, effects, userEffects));
+}
+
+/** The body with the user effects' file (spec §3.2) when a user: effect is switched on. */
+function withUser(body, effects, userEffects) {
+  return userEffects && effects.some((e) => e.effect.startsWith('user:')) ? { ...body, user_effects: userEffects } : body;
+}
 
 /** The live model monitor of a running experiment. */
 export function modelMonitor(api, experimentId) { return api.get(`/api/experiments/${experimentId}/monitor`); }

@@ -25,6 +25,7 @@ import { DAMPING_RELATION, explainText, term } from '../components/glossary.js';
 import { TimeLink } from '../components/plot.js';
 import { gapWindows, lossLine } from '../components/integrity.js';
 import { currentRole } from '../components/roles.js';
+import { UserEffectPanel } from '../components/usereffect.js';
 
 export const title = 'Analysis';
 const POLL_MS = 500;
@@ -72,7 +73,7 @@ class AnalysisPage {
       this.bars, this.state, this.err));
     this.body = h('div', { class: 'analysis', hidden: true });
     root.append(this.body);
-    this.analyseBtn.addEventListener('click', () => this.start());
+    this.analyseBtn.addEventListener('click', () => this.start(this.userFile));
   }
 
   async init() {
@@ -95,11 +96,12 @@ class AnalysisPage {
   }
 
   // ------------------------------------------------------------------ the job
-  async start() {
+  /** @param {string} [effects] a user effect file (spec §3.2) to fit beside the library */
+  async start(effects) {
     clearError(this.err);
     this.analyseBtn.disabled = true;
     try {
-      const job = await startAnalysis(this.api, this.sid);
+      const job = await startAnalysis(this.api, this.sid, effects);
       history.replaceState(null, '', `#/analysis/${this.sid}?job=${job.id}`);
       this.follow(job.id, job);
     } catch (e) {
@@ -230,6 +232,9 @@ class AnalysisPage {
     const side = h('aside', { class: 'analysis-side', 'aria-label': 'suspects and guided experiments' });
     const main = h('div', { class: 'analysis-main' }, this.curvesBox, resBox, view);
     this.body.replaceChildren(summary, h('div', { class: 'analysis-work' }, side, main));
+    this.userEffect = new UserEffectPanel(h('div'), { api: this.api, sid: this.sid, rig: this.info.rig, kind, result,
+      draft: this.userDraft, onFit: (toml, draft) => { this.userDraft = draft; this.userFile = toml; this.start(toml); } });
+    summary.after(this.userEffect.el);
     this.guided = new GuidedRunner(side, this.ctx, this.info.rig,
       (effect) => this.result?.candidates.find((c) => c.effect === effect)?.params ?? null);
     side.append(cands);
@@ -355,7 +360,7 @@ class AnalysisPage {
     this.fitNote.textContent = 'simulating …';
     let r;
     try {
-      r = await simulateEffects(this.api, this.sid, effects, this.abort.signal);
+      r = await simulateEffects(this.api, this.sid, effects, this.abort.signal, this.result.user_effects?.toml);
     } catch (e) {
       if (e.name === 'AbortError' || seq !== this.seq) return;
       actor.undo?.();
@@ -426,7 +431,7 @@ class AnalysisPage {
       const key = JSON.stringify(effects);
       if (this.fits.has(key)) continue;
       try {
-        const r = await simulateEffects(this.api, this.sid, effects);
+        const r = await simulateEffects(this.api, this.sid, effects, undefined, this.result.user_effects?.toml);
         this.fits.set(key, { fit_percent: r.fit_percent, cost: r.cost });
       } catch { return; }
       if (seq !== this.seq || this.closed) return;
@@ -445,7 +450,7 @@ class AnalysisPage {
     }
     this._ghostTimer = setTimeout(async () => {
       try {
-        this.ghost = await setGhost(this.api, this.sid, effects);
+        this.ghost = await setGhost(this.api, this.sid, effects, this.result.user_effects?.toml);
         this.playAt(this.playback.t, this.playback.speed, this.playback.paused, true);
       } catch (e) { showError(this.view3d.err, e); }
     }, GHOST_DEBOUNCE_MS);
@@ -484,6 +489,7 @@ class AnalysisPage {
     this.modeshapes?.destroy();
     this.ladder?.destroy();
     this.found?.destroy();
+    this.userEffect?.destroy();
     this.body.replaceChildren();
   }
 
