@@ -63,7 +63,7 @@ class Nominal:
 
 
 def least_squares_state(plant: ak.ArmPlant, linear: ak.ArmPlant, U: np.ndarray, Y: np.ndarray,
-                        scale: np.ndarray) -> np.ndarray:
+                        scale: np.ndarray, t0: float = 0.0) -> np.ndarray:
     """The augmented state at the first sample that best explains the first rows (MATLAB ``findstates``).
 
     A slow filter (one that must not hide model errors) cannot be left to
@@ -73,9 +73,10 @@ def least_squares_state(plant: ak.ArmPlant, linear: ak.ArmPlant, U: np.ndarray, 
     (forced response), stacked over the rows and weighted by 1/``scale``,
     gives x₀; a little ridge towards the state read off the first sample keeps
     badly observable directions (a stiff rotor mode, a lag state) where they belong.
+    The held slots are given: the command U[0] and, if a user term reads ``t``, the clock ``t0`` (s).
     """
     A, B, C, _ = arm_linear_system(linear)
-    iu = int(plant.params.ip[ak.I_U])
+    held = plant.held
     offsets = plant.params.offsets
     K = len(U)
     w = 1.0 / scale
@@ -93,10 +94,12 @@ def least_squares_state(plant: ak.ArmPlant, linear: ak.ArmPlant, U: np.ndarray, 
     y = Y[0]
     q = (strain_inverse(plant.model.C_eps).pinv @ (y[2:] - offsets)
          if plant.model.C_eps.shape[0] >= plant.model.n_modes else np.zeros(plant.model.n_modes))
-    direct = np.delete(plant.initial_state(theta=y[0], theta_dot=y[1], q=q), iu)
+    direct = np.delete(plant.initial_state(theta=y[0], theta_dot=y[1], q=q), held)
     lam = 1e-3 * np.linalg.norm(O, 2)
     x, *_ = np.linalg.lstsq(np.vstack([O, lam * np.eye(A.shape[0])]), np.concatenate([rhs, lam * direct]), rcond=None)
-    return np.insert(x, iu, U[0])
+    for i in held:  # ascending: each insertion lands where the full layout has it
+        x = np.insert(x, i, U[0] if i == int(plant.params.ip[ak.I_U]) else t0)
+    return x
 
 
 def _pad(offsets: np.ndarray, ny: int) -> np.ndarray:
@@ -159,7 +162,8 @@ class ArmFamily:
     def initial_state(self, plant: ak.ArmPlant, U: np.ndarray) -> np.ndarray:
         """x̂(0) by least squares over the first ``INIT_S`` s (:func:`least_squares_state`)."""
         K = max(20, min(int(INIT_S / self.data.h), self.data.n // 4))
-        return least_squares_state(plant, self._linear(plant), U[:K], self.Y[:K], self.data.scale)
+        return least_squares_state(plant, self._linear(plant), U[:K], self.Y[:K], self.data.scale,
+                                   float(self.data.t[0]))
 
     def _linear(self, plant: ak.ArmPlant) -> ak.ArmPlant:
         """The plant whose linear part the filter and the initial state use.
@@ -189,8 +193,7 @@ class ArmFamily:
         if K is None:
             lin = self._linear(plant)
             A, _, C, G = arm_linear_system(lin)
-            K = with_slot(kalman_gain(A, C, G, self.data.sigma, self.sigma_tau), lin.n_aug,
-                          int(lin.params.ip[ak.I_U]))
+            K = with_slot(kalman_gain(A, C, G, self.data.sigma, self.sigma_tau), lin.n_aug, lin.held)
             if K.shape[0] != plant.n_aug:  # backlash: same layout as the compliant drive
                 raise AssertionError("gain layout mismatch")
             self._gains[key] = K
@@ -229,7 +232,7 @@ class ArmFamily:
         plant = self.plant(ev.truth)
         lin = self._linear(plant)
         A, _, C, _ = arm_linear_system(lin)
-        K = np.delete(self.gain(plant), int(lin.params.ip[ak.I_U]), axis=0)
+        K = np.delete(self.gain(plant), lin.held, axis=0)
         rho = float(np.max(np.abs(np.linalg.eigvals((np.eye(A.shape[0]) - K @ C) @ A))))
         return float(-self.data.h / np.log(rho)) if 0.0 < rho < 1.0 else None
 
@@ -239,10 +242,9 @@ class ArmFamily:
         return np.array(ev.states[start], copy=True)
 
     def free_state_slots_for(self, effects: list[Effect]) -> list[int]:
-        """Indices of the state the free run's initial condition may be corrected in (not the held command)."""
+        """Indices of the state the free run's initial condition may be corrected in (not the command, the clock)."""
         plant = self.plant(self.truth(list(effects)))
-        iu = int(plant.params.ip[ak.I_U])
-        return [i for i in range(plant.n_aug) if i != iu]
+        return [i for i in range(plant.n_aug) if i not in plant.held]
 
     @staticmethod
     def state_step(i: int) -> float:

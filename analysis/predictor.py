@@ -154,7 +154,7 @@ def arm_free_run(P, x0, U, start, pred):
 
 
 def arm_linear_system(plant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Discrete (A, B, C, G) of a built arm plant's linear part, the held-command slot removed.
+    """Discrete (A, B, C, G) of a built arm plant's linear part, the held slots (command, clock) removed.
 
     A, B for one sample (sub-steps composed); C maps the state to y = [θ, θ̇, ε];
     G (n_x,) is how a torque disturbance at the driven joint enters over one sample.
@@ -163,7 +163,7 @@ def arm_linear_system(plant) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
     nsub = int(P.ip[ak.I_NSUB])
     E = np.linalg.matrix_power(P.E_full, nsub)
     iu = int(P.ip[ak.I_U])
-    keep = [i for i in range(plant.n_aug) if i != iu]
+    keep = [i for i in range(plant.n_aug) if i not in plant.held]
     A = E[np.ix_(keep, keep)]
     B = E[keep, iu]
     nz, N = int(P.ip[ak.I_NZ]), int(P.ip[ak.I_N])
@@ -200,10 +200,11 @@ def kalman_gain(A: np.ndarray, C: np.ndarray, G: np.ndarray, sigma_y: np.ndarray
     return np.linalg.solve(S, C @ Pm).T
 
 
-def with_slot(K: np.ndarray, n_aug: int, slot: int) -> np.ndarray:
-    """Re-insert a zero row for the held-command slot of the augmented state."""
+def with_slot(K: np.ndarray, n_aug: int, slot) -> np.ndarray:
+    """Re-insert zero rows for the held slots (an index or several: ``ArmPlant.held``) of the augmented state."""
     out = np.zeros((n_aug, K.shape[1]))
-    keep = [i for i in range(n_aug) if i != slot]
+    held = {int(slot)} if np.ndim(slot) == 0 else {int(i) for i in slot}
+    keep = [i for i in range(n_aug) if i not in held]
     out[keep] = K
     return out
 

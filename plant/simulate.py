@@ -159,6 +159,8 @@ def simulate_full(rig: Rig, inputs: np.ndarray | Controller | None, duration: fl
             raise InputError("inputs: commands must be finite numbers")
     rng = np.random.default_rng(seed)
     stepper = Stepper(rig, truth, rng=rng, noise=noise, x0=x0)
+    if x0 is None and isinstance(rig, FlexArmRig) and stepper.plant.clock >= 0:
+        stepper.x[stepper.plant.clock] = t0   # a user term's t is the record's time
     ny = stepper._y.shape[0]
     if controller is None and isinstance(rig, FlexArmRig):
         # whole run in one compiled call; noise and delay vectorised after

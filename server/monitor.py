@@ -147,7 +147,7 @@ class ModelMonitor:
             plant = ak.build_arm_plant(self.rig)
             A, _, C, G = arm_linear_system(plant)
             sig_tau = 0.01 * self.rig.motor.peak_torque
-            self.K = with_slot(kalman_gain(A, C, G, sigma, sig_tau), plant.n_aug, int(plant.params.ip[ak.I_U]))
+            self.K = with_slot(kalman_gain(A, C, G, sigma, sig_tau), plant.n_aug, plant.held)
             S = innovation_covariance(A, C, G, sigma, sig_tau)
             from analysis.arm import least_squares_state
             from analysis.predictor import arm_filter_block

@@ -35,10 +35,11 @@ Symbols (flexible arm): ``theta``, ``theta_dot`` (the measured, motor-side
 hub angle and rate), ``torque`` (the command in a ``delivered_torque`` term,
 the delivered torque held over the sample elsewhere), ``q1``…``qN`` and
 ``q1_dot``…``qN_dot`` (modal coordinates of the simulated model), ``eps1``…
-(true surface strains, without gauge offsets). ``t`` is part of the grammar
-but the fixed-step kernel carries no clock: a term using it is refused when
-it is applied to a rig (see ``docs/analysis.md``). SCARA symbols parse, but
-the SCARA kernel does not take user terms yet.
+(true surface strains, without gauge offsets), and ``t``, the time (s) on the
+record's clock: 0 at the start of a simulation, the record's own ``t`` column in
+the analysis (the kernel then carries a clock in its state, advanced exactly
+inside each Runge–Kutta stage; ``plant.flexarm.kernel``). SCARA symbols parse,
+but the SCARA kernel does not take user terms yet.
 """
 
 from __future__ import annotations
@@ -274,8 +275,8 @@ def unparse(tree) -> str:
         return f"{tree[1]:.12g}"
     if tag in ("sym", "par"):
         return tree[1]
-    if tag == "neg":
-        return f"-({unparse(tree[1])})"
+    if tag == "neg":  # parenthesised whole: as the base of ** a bare "-x ** y" would read as -(x ** y)
+        return f"(-({unparse(tree[1])}))"
     if tag == "bin":
         return f"({unparse(tree[2])} {tree[1]} {unparse(tree[3])})"
     return f"{tree[1]}(" + ", ".join(unparse(a) for a in tree[2]) + ")"
@@ -314,8 +315,9 @@ _BIN_CODES = {"+": OP_ADD, "-": OP_SUB, "*": OP_MUL, "/": OP_DIV, "**": OP_POW}
 _BINARY = (OP_ADD, OP_SUB, OP_MUL, OP_DIV, OP_POW, _FN_CODES["min"], _FN_CODES["max"])
 assert _FN_CODES["min"] == 19 and _FN_CODES["max"] == 20 and _FN_CODES["tanh"] == 18  # eval_node's codes
 # symbol codes (flexible arm)
-S_THETA, S_THETA_DOT, S_TORQUE = 0, 1, 2
+S_THETA, S_THETA_DOT, S_TORQUE, S_TIME = 0, 1, 2, 3
 S_Q, S_QDOT, S_EPS = 1000, 2000, 3000
+S_STATE = 4000  # x[code − S_STATE]: what S_TIME becomes once the kernel's layout (its clock slot) is known
 # targets
 T_HUB, T_DELIVERED, T_CHANNEL = 0, 1, 10   # channel c: T_CHANNEL + c (0 θ, 1 θ̇, 2 + k ε_k)
 
@@ -344,8 +346,7 @@ def _symbol_code(name: str, rig) -> int:
     if name == "torque":
         return S_TORQUE
     if name == "t":
-        raise InputError("symbol 't': the fixed-step kernel has no clock, so time-dependent terms cannot be "
-                         "simulated yet; write the term in the state instead")
+        return S_TIME
     m = _INDEXED.match(name)
     if m.group(1):
         i = int(m.group(2))
@@ -408,13 +409,26 @@ def compile_term(tree, params: Mapping[str, float], enters: str, rig, label: str
     return UserTerm(label, target_code(enters, rig), tuple(op), tuple(a), tuple(b), tuple(val), root)
 
 
-def pack_terms(terms) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Concatenate terms into kernel arrays: op, a, b (int64), value (float64), roots, targets (int64)."""
+def uses_time(terms) -> bool:
+    """Does any of these terms read the time ``t``? (The kernel then carries a clock in its state.)"""
+    return any(o == OP_SYM and x == S_TIME for t in terms for o, x in zip(t.op, t.a))
+
+
+def pack_terms(terms, clock: int = -1) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray,
+                                                np.ndarray]:
+    """Concatenate terms into kernel arrays: op, a, b (int64), value (float64), roots, targets (int64).
+
+    ``clock``: the state slot holding the time (s) in the kernel's layout; ``t`` reads it.
+    """
     op, a, b, val, roots, tg = [0], [0], [0], [0.0], [], []
     for t in terms:
         off = len(op)
         for o, x, y, v in zip(t.op, t.a, t.b, t.value):
             op.append(o)
+            if o == OP_SYM and x == S_TIME:
+                if clock < 0:
+                    raise InputError(f"effect {t.label!r}: uses t, but the kernel was built without a clock")
+                x = S_STATE + clock
             # child indices move with the block; a symbol code or a unary's unused slot stays as is
             a.append(x if o == OP_SYM else x + off)
             b.append(y + off if (o in _BINARY) else 0)
@@ -427,6 +441,8 @@ def pack_terms(terms) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, n
 
 @njit(cache=True, _nrt=False)
 def _symbol(code, x, nz, jm, iu, C_eps):
+    if code >= 4000:
+        return x[code - 4000]
     if code == 0:
         return x[jm]
     if code == 1:

@@ -9,10 +9,13 @@ Model. The nominal arm of ``plant.flexarm.model`` plus every knob of
 z = [θ_h, q₁..q_N, (θ_m)] — θ_m, the motor rotor, exists only when the drive
 is compliant or has backlash — and velocities v = ż. The augmented state is
 
-    x = [z (n_z), v (n_z), (τ_d: delivered torque, with an amplifier lag), u]
+    x = [z (n_z), v (n_z), (τ_d: delivered torque, with an amplifier lag), (t), u]
 
 with the held command u as a state of zero derivative, so that the linear
-part ẋ = Āx contains the input and ``expm`` integrates it *exactly*:
+part ẋ = Āx contains the input and ``expm`` integrates it *exactly*. The
+clock t (s) exists only when a user term reads the time (spec §3.2 ``t``): its
+row of Ā is zero and its derivative, 1, is part of the remainder, which
+Lawson's RK4 integrates exactly, so every stage sees its own time:
 
     M_L v̇ = −K z − D v + e_act τ + f_nl(z, v),
 
@@ -50,7 +53,7 @@ from plant.effects.hub_coulomb_friction import friction_impulse
 from plant.effects.hub_viscous_friction import add_viscous
 from plant.effects.modal_damping import modal_damping_matrix
 from plant.effects.torque_saturation import clip_torque
-from plant.effects.user import T_CHANNEL, T_DELIVERED, T_HUB, eval_node, pack_terms
+from plant.effects.user import T_CHANNEL, T_DELIVERED, T_HUB, eval_node, pack_terms, uses_time
 from plant.flexarm.model import ArmModel, arm_model, inertia_margin, saturate_inertia
 from plant.rig import FlexArmRig
 
@@ -60,7 +63,7 @@ from plant.rig import FlexArmRig
 # ten times the arithmetic (measured: 1.7 µs → see bench/simulate.py).
 
 # ip (int64) layout
-I_NZ, I_N, I_TAU, I_U, I_JF, I_JMEAS, I_ROTOR, I_NSUB, I_NONLIN, I_HASNL, I_JACT = range(11)
+I_NZ, I_N, I_TAU, I_U, I_JF, I_JMEAS, I_ROTOR, I_NSUB, I_NONLIN, I_HASNL, I_JACT, I_CLOCK = range(12)
 # fp (float64) layout
 F_H, F_ULIM, F_COULOMB, F_GSIN, F_PSI, F_M1, F_HALFW, F_KB, F_CB, F_DSAT = range(10)
 
@@ -120,6 +123,8 @@ def _nonlinear(x, P, out, wk):
     for k in range(P.uroot.shape[0]):  # user terms entering as a hub torque (at the driven joint)
         if P.utgt[k] == T_HUB:
             f[ip[I_JACT]] += eval_node(P.uroot[k], P.uop, P.ua, P.ub, P.uval, x, nz, ip[I_JMEAS], ip[I_U], P.C_eps)
+    if ip[I_CLOCK] >= 0:
+        out[ip[I_CLOCK]] = 1.0  # dt/dt
     Minv = P.Minv
     g = out[nz:2 * nz]
     for i in range(nz):
@@ -257,6 +262,7 @@ class ArmPlant:
     h : sample time, s
     n_aug : length of the augmented state x
     rotor : index of θ_m in z, or −1 for a rigid drive
+    clock : index of the time t in x, or −1 (no user term reads it)
     """
 
     rig: FlexArmRig
@@ -266,6 +272,7 @@ class ArmPlant:
     h: float
     n_aug: int
     rotor: int
+    clock: int = -1
 
     @property
     def n_z(self) -> int:
@@ -275,9 +282,20 @@ class ArmPlant:
     def n_outputs(self) -> int:
         return 2 + self.model.C_eps.shape[0]
 
-    def initial_state(self, theta: float = 0.0, theta_dot: float = 0.0, q=None, q_dot=None) -> np.ndarray:
-        """Augmented state at hub angle θ (rad) and rate θ̇ (rad/s), beam shape q (m)."""
+    @property
+    def held(self) -> tuple[int, ...]:
+        """Slots of x that are inputs, not dynamics: the clock (if any) and the held command, ascending.
+
+        A filter never corrects them and the linear part leaves them out."""
+        iu = int(self.params.ip[I_U])
+        return (self.clock, iu) if self.clock >= 0 else (iu,)
+
+    def initial_state(self, theta: float = 0.0, theta_dot: float = 0.0, q=None, q_dot=None,
+                      t: float = 0.0) -> np.ndarray:
+        """Augmented state at hub angle θ (rad) and rate θ̇ (rad/s), beam shape q (m), at time t (s)."""
         x = np.zeros(self.n_aug)
+        if self.clock >= 0:
+            x[self.clock] = t
         nz, N = self.n_z, self.model.n_modes
         x[0], x[nz] = theta, theta_dot
         if self.rotor >= 0:
@@ -322,7 +340,8 @@ def build_arm_plant(rig: FlexArmRig, truth: ArmTruth | None = None, h: float | N
     nz = N + 1 + (1 if drive else 0)
     rotor = N + 1 if drive else -1
     lag = truth.amp_time_constant > 0.0
-    na = 2 * nz + (1 if lag else 0) + 1
+    clock = 2 * nz + (1 if lag else 0) if uses_time(truth.user_terms) else -1
+    na = 2 * nz + (1 if lag else 0) + (1 if clock >= 0 else 0) + 1
     i_u = na - 1
     i_tau = 2 * nz if lag else i_u
     j_act = rotor if drive else 0
@@ -366,12 +385,13 @@ def build_arm_plant(rig: FlexArmRig, truth: ArmTruth | None = None, h: float | N
         offsets[:] = truth.gauge_offsets
     g_sin = GRAVITY * math.sin(truth.tilt_angle)
     c_b = 2.0 * CONTACT_DAMPING * math.sqrt(k_contact * J_m) if drive else 0.0
-    uop, ua, ub, uval, uroot, utgt = pack_terms(truth.user_terms)
-    has_nl = truth.nonlinear or g_sin != 0.0 or truth.backlash > 0.0 or bool(np.any(utgt == T_HUB))
-    ip = np.array([nz, N, i_tau, i_u, j_act, j_act, rotor, nsub, int(truth.nonlinear), int(has_nl), j_act],
+    uop, ua, ub, uval, uroot, utgt = pack_terms(truth.user_terms, clock)
+    has_nl = (truth.nonlinear or g_sin != 0.0 or truth.backlash > 0.0 or bool(np.any(utgt == T_HUB))
+              or clock >= 0)
+    ip = np.array([nz, N, i_tau, i_u, j_act, j_act, rotor, nsub, int(truth.nonlinear), int(has_nl), j_act, clock],
                   dtype=np.int64)
     fp = np.array([hs, u_lim, truth.coulomb, g_sin, truth.tilt_azimuth, m.m1, 0.5 * truth.backlash,
                    k_contact, c_b, inertia_margin(m)], dtype=np.float64)
     P = KernelParams(E_half, E_full, Minv, K, D, np.ascontiguousarray(m.NG), m.w.copy(),
                      np.ascontiguousarray(m.C_eps), offsets, ip, fp, uop, ua, ub, uval, uroot, utgt)
-    return ArmPlant(rig=rig, truth=truth, model=m, params=P, h=h, n_aug=na, rotor=rotor)
+    return ArmPlant(rig=rig, truth=truth, model=m, params=P, h=h, n_aug=na, rotor=rotor, clock=clock)

@@ -30,6 +30,8 @@ def val(text, params=None):
     ("sin(24*theta) + cos(theta) + tanh(q1) + sqrt(4) + log(1) + tan(0)", math.sin(7.2) + math.cos(0.3)
      + math.tanh(1e-3) + 2.0),
     ("q2_dot * eps3 + .5e-1", 0.02 * 2e-5 + 0.05),
+    ("c * sin(6.283185307179586 * 0.5 * t) * exp(-t / 2)", 0.006 * math.sin(math.pi * 1.5) * math.exp(-0.75)),
+    ("t ** 2 - t", 1.5**2 - 1.5),
 ])
 def test_values_against_python_arithmetic(text, expected):
     assert val(text, {"c": 0.006}) == pytest.approx(expected, rel=1e-12, abs=1e-300)
@@ -52,7 +54,7 @@ def test_refusals_name_the_token_and_column(text, token):
         assert repr(token)[1:-1] in msg
 
 
-_ATOMS = st.sampled_from(["theta", "theta_dot", "torque", "q1", "eps2", "c", "2", "0.5", "1e-3"])
+_ATOMS = st.sampled_from(["theta", "theta_dot", "torque", "q1", "eps2", "c", "2", "0.5", "1e-3", "t"])
 
 
 @st.composite
@@ -104,6 +106,13 @@ def test_token_soup_is_refused_or_parsed(tokens):
         assert "column" in str(exc)
 
 
+def test_unparse_keeps_a_negative_base_of_a_power():
+    """``(-x) ** y`` written back must not become ``-(x ** y)`` (** binds tighter than a unary minus)."""
+    tree = parse_expression("(--theta) ** theta")
+    assert parse_expression(unparse(tree)) == tree
+    assert np.isnan(evaluate(parse_expression(unparse(parse_expression("(-theta) ** theta"))), ENV))
+
+
 def test_tokenizer_positions():
     toks = tokenize("c*theta_dot ** 2")
     assert [(t.kind, t.text, t.pos) for t in toks] == [
@@ -123,3 +132,55 @@ def test_effect_file_checks():
         load_effects('[rig]\nname = "x"\n')
     with pytest.raises(InputError, match="not valid TOML"):
         load_effects('[effect.x\n')
+
+
+# --------------------------------------------------------------------------- the compiled walker, with t
+_KERNEL_ATOMS = st.sampled_from(["theta", "theta_dot", "torque", "q1", "q2_dot", "eps2", "c", "2", "0.5", "t"])
+
+
+@st.composite
+def _kexpr(draw, depth=0):
+    if depth > 3 or draw(st.booleans()):
+        return draw(_KERNEL_ATOMS)
+    kind = draw(st.sampled_from(["bin", "neg", "call"]))
+    if kind == "bin":
+        return f"({draw(_kexpr(depth + 1))}) {draw(st.sampled_from(['+', '-', '*', '/']))} ({draw(_kexpr(depth + 1))})"
+    if kind == "neg":
+        return f"-({draw(_kexpr(depth + 1))})"
+    fn = draw(st.sampled_from(["sin", "cos", "abs", "sign", "tanh", "min", "max"]))
+    args = [draw(_kexpr(depth + 1)) for _ in range(2 if fn in ("min", "max") else 1)]
+    return f"{fn}({', '.join(args)})"
+
+
+@pytest.fixture(scope="module")
+def arm_rig():
+    from plant.rig import load_rig
+
+    return load_rig("flexarm-default")
+
+
+@settings(max_examples=120, deadline=None)
+@given(_kexpr(), st.floats(-50.0, 50.0), st.floats(-1.0, 1.0), st.floats(0.0, 600.0))
+def test_kernel_walker_agrees_with_the_tree_at_any_time(arm_rig, text, theta_dot, theta, t):
+    """The compiled tree walker (what the simulator and the analysis run) gives what the tree means,
+    ``t`` read from the kernel's clock slot: the same value as numpy's evaluation of the parsed tree."""
+    from dataclasses import replace as dc_replace
+
+    from plant.effects.base import ArmTruth
+    from plant.effects.user import compile_term, eval_node, symbols_of
+    from plant.flexarm import kernel as ak
+
+    tree = parse_expression(text, ("c",))
+    term = compile_term(tree, {"c": 0.7}, "hub_torque", arm_rig, "user:prop")
+    plant = ak.build_arm_plant(arm_rig, dc_replace(ArmTruth(), user_terms=(term,)))
+    assert (plant.clock >= 0) == ("t" in symbols_of(tree))   # a clock only for a term that reads it
+    P = plant.params
+    nz, jm, iu = int(P.ip[ak.I_NZ]), int(P.ip[ak.I_JMEAS]), int(P.ip[ak.I_U])
+    x = plant.initial_state(theta=theta, theta_dot=theta_dot, q=[2e-3, -1e-3], q_dot=[0.05, -0.3], t=t)
+    x[iu] = 0.4
+    env = {"theta": theta, "theta_dot": theta_dot, "torque": 0.4, "q1": 2e-3, "q2_dot": -0.3, "t": t,
+           "eps2": float(P.C_eps[1] @ x[1:1 + plant.model.n_modes])}
+    want = evaluate(tree, env, {"c": 0.7})
+    got = eval_node(int(P.uroot[0]), P.uop, P.ua, P.ub, P.uval, x, nz, jm, iu, P.C_eps)
+    if np.isfinite(want) and abs(want) < 1e200:
+        assert got == pytest.approx(float(want), rel=1e-9, abs=1e-12)
