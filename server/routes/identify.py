@@ -4,7 +4,7 @@
 ``GET  /api/identify/thesis-shapes``      the thesis's 25-trial mode-shape tables against a rig's model (viewer)
 ``GET  /api/rig-versions/{name}``         stored versions of a rig, newest first (viewer)
 ``GET  /api/rig-versions/{name}/{digest}`` one version's TOML and metadata (viewer)
-``POST /api/rig-versions/{name}``         accept corrections into a new version (operator)
+``POST /api/rig-versions/{name}``         accept corrections (and user effects, spec §3.2) into a new version (operator)
 
 A session keeps the rig TOML and digest it ran with; accepting a correction
 writes a new version under ``settings.data_dir/rigs`` (``analysis.identify.versions``)
