@@ -96,7 +96,10 @@ def _version_effects(request: Request, session_id: str) -> list:
     if store is None:
         return []
     info = store.get_session(session_id)
-    current = RigVersions(request.app.state.settings.data_dir / "rigs").current(info["rig"])
+    try:
+        current = RigVersions(request.app.state.settings.data_dir / "rigs").current(str(info["rig"]))
+    except InputError:   # a rig name that cannot be a version's file name has no versions
+        return []
     if current is None or current[0].kind != info.get("rig_kind", current[0].kind):
         return []
     return rig_effects(current[0])

@@ -33,6 +33,7 @@ def commands(eid):
 NOT_COMMANDS = {
     ("POST", "/api/identify/sessions/{session_id}"): "viewer",   # identification of a stored session
     ("POST", "/api/rig-versions/{name}"): "operator",            # a corrected rig file for new runs
+    ("POST", "/api/effects/check"): "viewer",                    # the user-effect editor's check: computes only
     ("PUT", "/api/view3d/options"): "viewer",                    # how the 3D view draws
     ("PUT", "/api/view3d/follow"): "viewer",
     ("DELETE", "/api/view3d/follow"): "viewer",
