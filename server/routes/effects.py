@@ -63,7 +63,7 @@ def _rig_of(body: EffectDraft, request: Request, manager):
     raise InputError("session or rig: name the session (or the rig) the effect is written for")
 
 
-@router.post("/api/effects/check", responses=responses(401, 404, 422, 503),
+@router.post("/api/effects/check", responses=responses(400, 401, 404, 422, 503),
              summary="check a user effect (spec §3.2) as the editor holds it: valid, or the field and token at fault")
 def check_effect(body: EffectDraft, request: Request, manager: Manager, _: Viewer) -> dict[str, Any]:
     rig = _rig_of(body, request, manager)

@@ -82,6 +82,12 @@ def test_write_fit_and_save_a_user_effect(server, page, drag_session, browser_co
     if terms:
         assert page.locator("#ue-terms li").count() == len(terms)
         assert page.locator("#ue-terms li").first.get_attribute("data-expression") == terms[0]["expression"]
+        # a suggested term fills the editor, ready to fit: c·(form), c from the term search
+        page.click("#ue-terms li .ue-use-term")
+        assert page.input_value("#ue-expression") == f"c * ({terms[0]['expression']})"
+        assert page.input_value("#ue-enters") == terms[0]["enters"]
+        assert float(page.input_value("#ue-p0-value")) == pytest.approx(terms[0]["coefficient"])
+        wait_state(page, "valid")
 
     # type an effect; a name the grammar lacks is refused while typing, naming the token
     page.fill("#ue-name", "drag")
