@@ -4,7 +4,7 @@ A record with quadratic air drag on the hub (a user term, c = 0.006 N m sÂ²/radÂ
 library) is analysed: not explained, the page shows what is left and the suggested terms. The user
 types an effect into the editor; a bad name is refused live, in the parser's words, with the field
 and the token marked; the corrected effect is fitted on the session like a library effect: it joins
-the suspects and the ladder, the error falls to the noise floor and the fitted c is the truth. A
+the suspects, the ladder and the 3D ghost, the error falls to the noise floor and the fitted c is the truth. A
 viewer sees the "save" control disabled with the reason; the operator saves it into a new version
 of the rig, which holds the effect at its fitted value.
 
@@ -136,6 +136,8 @@ def test_write_fit_and_save_a_user_effect(server, page, drag_session, browser_co
     snap = json.loads(page.evaluate("JSON.stringify(window.armlab.analysis.snapshot())"))
     assert snap["fit"] == pytest.approx(r["ladder"][-1]["fit_percent"], abs=0.05)
     assert snap["fit"] > snap["baselineFit"]
+    # and the 3D view draws that model, the user effect in it, as its ghost
+    page.wait_for_function("() => (window.armlab.analysis.snapshot().ghost?.label ?? '') === 'model + user:drag'")
 
     # a viewer sees the save control disabled, with the reason
     viewer = browser_context.new_page()
