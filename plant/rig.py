@@ -22,6 +22,7 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Mapping, Union
 
+from plant.effects.modal_damping import DAMPING_LAWS
 from plant.errors import RigError
 from plant.flexarm.structure import AUTO, BOUNDARIES, MAX_MODES, choose_structure
 from plant.tomlio import dumps_toml
@@ -44,6 +45,9 @@ class Beam:
     thickness: float       # m
     youngs_modulus: float  # Pa
     density: float         # kg/m³
+    # how structural damping (the modal_damping effect) spreads over the modes: "modal" or "kelvin-voigt"
+    # (plant.effects.modal_damping); left out of the file when "modal"
+    damping_law: str = field(default="modal", metadata={"omit_default": True})
 
     @property
     def area(self) -> float:
@@ -446,7 +450,12 @@ def _extras(doc: Mapping[str, Any], used: set[str]) -> Mapping[str, Any]:
 def _parse_flexarm(r: _Reader) -> FlexArmRig:
     for t in ("arm", "hub", "motor", "gauges"):
         r.table(t)
-    arm = Beam(*(r.get("arm", k, "pos") for k in ("length", "width", "thickness", "youngs_modulus", "density")))
+    arm = Beam(*(r.get("arm", k, "pos") for k in ("length", "width", "thickness", "youngs_modulus", "density")),
+               damping_law=r.get("arm", "damping_law", "str", "modal"))
+    if arm.damping_law not in DAMPING_LAWS:
+        raise r.fail("arm.damping_law", arm.damping_law,
+                     f"unknown damping law; must be one of {', '.join(map(repr, DAMPING_LAWS))} (the same ζ on "
+                     "every mode, or a viscoelastic beam whose ζ grows with the frequency)")
     hub = Hub(r.get("hub", "inertia", "pos"))
     tip = Tip(r.get("tip", "mass", "nonneg", 0.0), r.get("tip", "inertia", "nonneg", 0.0))
     motor = Motor(

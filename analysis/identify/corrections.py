@@ -260,14 +260,15 @@ def propose(rig: FlexArmRig, obs: list[Observation], max_keys: int = 2, top: int
 
 
 # --------------------------------------------------------------------------- effects
-def system_modes(m: ArmModel, ratio: float, hub: str) -> tuple[np.ndarray, np.ndarray]:
-    """(f_n Hz, ζ) of the damped linear arm with the simulator's modal damping ``ratio``."""
+def system_modes(m: ArmModel, ratio: float, hub: str, law: str = "modal") -> tuple[np.ndarray, np.ndarray]:
+    """(f_n Hz, ζ) of the damped linear arm with the simulator's modal damping ``ratio`` (``law``: the
+    rig's ``arm.damping_law``)."""
     # ζ = ratio on the modes of the arm as it is run: released (hub free), or braked, where the simulator's
     # heavy hub makes the clamped-free modes the released ones
     if hub == "free":
-        M, K, Dz = m.ML, m.KL, modal_damping_matrix(m.ML, m.KL, ratio)
+        M, K, Dz = m.ML, m.KL, modal_damping_matrix(m.ML, m.KL, ratio, law)
     else:
-        M, K, Dz = m.Mqq, m.K, classical_damping_matrix(m.Mqq, m.K, ratio)
+        M, K, Dz = m.Mqq, m.K, classical_damping_matrix(m.Mqq, m.K, ratio, law=law)
     k = M.shape[0]
     Mi = np.linalg.inv(M)
     A = np.block([[np.zeros((k, k)), np.eye(k)], [-Mi @ K, -Mi @ Dz]])
@@ -277,20 +278,20 @@ def system_modes(m: ArmModel, ratio: float, hub: str) -> tuple[np.ndarray, np.nd
     return np.abs(lam) / (2 * math.pi), -lam.real / np.abs(lam)
 
 
-def damping_effect(m: ArmModel, hub: str, modes: list[int], zetas: list[float]) -> dict | None:
+def damping_effect(m: ArmModel, hub: str, modes: list[int], zetas: list[float], law: str = "modal") -> dict | None:
     """The modal damping ratio reproducing the measured ζ of the given model modes (1-based), least squares in ln ζ."""
     pairs = [(k, z) for k, z in zip(modes, zetas) if k is not None and np.isfinite(z) and z > 0]
     if not pairs:
         return None
 
     def cost(lr: float) -> float:
-        _, zs = system_modes(m, math.exp(lr), hub)
+        _, zs = system_modes(m, math.exp(lr), hub, law)
         return sum((math.log(zs[k - 1]) - math.log(z)) ** 2 for k, z in pairs if k <= len(zs))
 
     sol = minimize_scalar(cost, bounds=(math.log(1e-5), math.log(0.3)), method="bounded",
                           options={"xatol": 1e-4})
     ratio = math.exp(sol.x)
-    _, zs = system_modes(m, ratio, hub)
+    _, zs = system_modes(m, ratio, hub, law)
     return {"effect": f"modal_damping:ratio={ratio:.3g}", "id": "modal_damping", "params": {"ratio": ratio},
             "reproduces": [{"mode": k, "measured": z, "model": float(zs[k - 1])} for k, z in pairs if k <= len(zs)],
             "text": (f"modal damping ratio {ratio:.3g} on the released modes (the simulator's modal_damping) "

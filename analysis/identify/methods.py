@@ -137,7 +137,8 @@ def run_free(rig: FlexArmRig, rec: Record, hub: str = "auto", max_modes: int = 6
         if rate > 1.0:
             warnings.append(f"the hub turned at {rate:.2g} rad/s rms during the free vibration: centrifugal "
                             "stiffening shifts the frequencies (physics-notes §1); use a smaller move")
-    eff = corr.damping_effect(m, hub, [mo["model_mode"] for mo in modes], [mo["zeta"] for mo in modes])
+    eff = corr.damping_effect(m, hub, [mo["model_mode"] for mo in modes], [mo["zeta"] for mo in modes],
+                              rig.arm.damping_law)
     keep = plot_indices(spec.f, spec.peaks)
     keep = keep[(spec.f[keep] > 0) & (spec.f[keep] <= 0.5 / spec.h)]
     norm = 2.0 / spec.window_sum

@@ -361,7 +361,7 @@ def build_arm_plant(rig: FlexArmRig, truth: ArmTruth | None = None, h: float | N
     if truth.damping_ratio > 0.0:
         ML = m.ML
         ML[0, 0] += J_m     # ζ refers to the released arm: the rotor turns with the hub
-        D[:N + 1, :N + 1] = modal_damping_matrix(ML, m.KL, truth.damping_ratio)
+        D[:N + 1, :N + 1] = modal_damping_matrix(ML, m.KL, truth.damping_ratio, rig.arm.damping_law)
     if drive:
         M[rotor, rotor] = J_m
     if truth.viscous > 0.0:
