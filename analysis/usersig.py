@@ -39,7 +39,7 @@ def generic_signature(effect_id: str, kinds, names, initial, bounds, physics: st
         probe=lambda ctx: probe.copy(),
         bounds=lambda ctx: (lo.copy(), hi.copy()),
         evidence=lambda ctx: {}, explain=explain,
-        doc=physics,
+        doc=physics, recipe=(effect_id, tuple(kinds), names, tuple(initial), tuple(map(tuple, bounds)), physics, words),
     )
 
 

@@ -1,12 +1,18 @@
 """Analysis jobs: the analysis engine (``analysis.api``) run on stored sessions.
 
-A job analyses one session — live-recorded or imported — in a worker thread
-of the web process (the control loop runs in its own process, so nothing here
-can slow it; the compiled kernels release the GIL while they run). Progress
-is kept per job for ``GET /api/analysis/{job}``; the result (the spec §3
-JSON) is stored with the session (``SessionStore.attach_analysis``). The last
-few results stay in memory so the dashboard's effect switches
-(``simulate``) answer in a few tens of milliseconds.
+A job analyses one session — live-recorded or imported — in a worker
+process (:class:`server.workers.WorkerProcess`, niced): an analysis is
+numpy/scipy/numba work with long stretches of Python between the compiled
+kernels, and in a thread of the web process it held the GIL the event loop and
+the E-stop endpoint need (issue 13). The worker is given plain data — the
+store's URL, the session id, the parsed user effects — opens the store itself,
+reads the samples, analyses, and stores the result with the session
+(``SessionStore.attach_analysis``) when the operator asked. A thread of the web
+process per worker hands a job over and waits, holding no GIL; progress comes
+back as messages for ``GET /api/analysis/{job}``. A worker that dies fails its
+job with a message saying so, and the next job starts a fresh one. The last
+few results come back whole and stay in memory so the dashboard's effect
+switches (``simulate``) answer in a few tens of milliseconds.
 
 Live sessions store ticks at the loop's own time; the analysis needs the
 spec's uniformly sampled record, so the scheduled time t − lateness is used,
@@ -16,6 +22,7 @@ and a session with a recording gap is analysed on its longest gap-free span.
 from __future__ import annotations
 
 import logging
+import queue
 import threading
 import time
 import uuid
@@ -29,6 +36,7 @@ import numpy as np
 from plant.errors import InputError
 from plant.measurement import Record
 from plant.rig import loads_rig
+from server.workers import DEFAULT_NICE, WorkerDied, WorkerProcess, emit
 
 log = logging.getLogger(__name__)
 
@@ -119,11 +127,14 @@ class Job:
     notes: dict = field(default_factory=dict)
     analysis_id: int | None = None
     keep: bool = True              # store the result with the session (operator); False: in memory only
+    worker_pid: int | None = None  # the worker process that runs (ran) it
+    started: threading.Event = field(default_factory=threading.Event, repr=False)   # a worker process has it
+    ended: threading.Event = field(default_factory=threading.Event, repr=False)     # done or failed
 
     def view(self, with_result: bool = True) -> dict:
         out = {"id": self.id, "session": self.session_id, "state": self.state, "progress": round(self.progress, 3),
                "message": self.message, "notes": self.notes, "analysis_id": self.analysis_id,
-               "stored": self.keep}
+               "stored": self.keep, "worker_pid": self.worker_pid}
         if self.error:
             out["error"] = self.error
         if with_result and self.result is not None:
@@ -131,19 +142,80 @@ class Job:
         return out
 
 
-class AnalysisJobs:
-    """Queue of analysis jobs and the recent results (one worker: analyses are CPU-bound)."""
+_stores: dict[str, Any] = {}   # in a worker process: one store per URL, opened (and migrated) once
 
-    def __init__(self, store_getter, workers: int = 1, max_pending: int = MAX_PENDING):
+
+def worker_store(url: str) -> Any:
+    """The session store at ``url``, opened once per worker process."""
+    store = _stores.get(url)
+    if store is None:
+        from sessions.store import SessionStore
+
+        store = _stores[url] = SessionStore.from_url(url)
+    return store
+
+
+def analysis_task(store_url: str, session_id: str, keep: bool,
+                  user_effects: list) -> tuple[dict, int | None, bytes | None]:
+    """In the analysis worker process: analyse one stored session (see the module docstring).
+
+    Returns (the spec §3 JSON, the stored analysis's id or None, the AnalysisResult as
+    ``analysis.transfer`` bytes, or None when it cannot be sent). Progress goes to the
+    caller as ``(fraction, message)`` messages, the notes as ``{"notes": …}``."""
+    from analysis.api import analyze
+
+    store = worker_store(store_url)
+    rig, rec, notes = session_record(store, session_id)
+    emit({"notes": notes})
+    res = analyze(rig, rec, progress=lambda f, m: emit((float(f), str(m))), user_effects=user_effects)
+    out = res.to_json()
+    out["session"] = session_id
+    out["notes"] = notes
+    analysis_id = store.attach_analysis(session_id, out) if keep else None
+    return out, analysis_id, _sendable(res)
+
+
+def _sendable(res: Any) -> bytes | None:
+    """``res`` as bytes for the web process (``analysis.transfer``); None, and a warning, if it cannot go."""
+    from analysis import transfer
+
+    try:
+        return transfer.dumps(res)
+    except Exception:   # the JSON result still goes; the curves then show the nominal model's context
+        log.warning("the analysis result cannot be sent to the web process", exc_info=True)
+        return None
+
+
+class AnalysisJobs:
+    """Queue of analysis jobs and the recent results (one worker process by default: analyses are CPU-bound).
+
+    ``_pool``'s threads hand jobs to the worker processes and wait for them (FIFO, ``workers`` at a time).
+    ``nice``: niceness of the worker processes.
+    """
+
+    def __init__(self, store_getter, workers: int = 1, max_pending: int = MAX_PENDING, nice: int = DEFAULT_NICE):
         self._store = store_getter
         self.max_pending = max_pending
         self._pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="analysis")
+        self._workers: queue.SimpleQueue[WorkerProcess] = queue.SimpleQueue()
+        self._all = [WorkerProcess("analysis", nice, preload=("analysis.api",)) for _ in range(workers)]
+        for w in self._all:
+            self._workers.put(w)
         self._jobs: dict[str, Job] = {}
         self._results: OrderedDict[str, Any] = OrderedDict()   # session id → AnalysisResult
         self._lock = threading.Lock()
 
     def close(self) -> None:
         self._pool.shutdown(wait=False, cancel_futures=True)
+        for w in self._all:
+            w.close()
+
+    def _in_worker(self, fn, *args, **kw) -> Any:
+        w = self._workers.get()
+        try:
+            return w.run(fn, *args, **kw)
+        finally:
+            self._workers.put(w)
 
     def start(self, session_id: str, keep: bool = True, user_effects=()) -> Job:
         """Queue an analysis of ``session_id``.
@@ -182,50 +254,60 @@ class AnalysisJobs:
             raise JobNotFound(job_id) from None
 
     def _run(self, job: Job, user_effects=()) -> None:
-        from analysis.api import analyze
-
         job.state, job.message = "running", "reading the session"
 
-        def progress(frac: float, msg: str) -> None:
-            job.progress, job.message = 0.05 + 0.9 * float(frac), msg
+        def started(pid: int) -> None:
+            job.worker_pid = pid
+            job.started.set()
+
+        def message(m: Any) -> None:
+            if isinstance(m, dict):
+                job.notes = m.get("notes", job.notes)
+            else:
+                job.progress, job.message = 0.05 + 0.9 * m[0], m[1]
 
         try:
             store = self._store()
-            rig, rec, notes = session_record(store, job.session_id)
-            job.notes = notes
-            res = analyze(rig, rec, progress=progress, user_effects=user_effects)
-            out = res.to_json()
-            out["session"] = job.session_id
-            out["notes"] = notes
-            if job.keep:
-                job.analysis_id = store.attach_analysis(job.session_id, out)
-            with self._lock:
-                self._results[job.session_id] = res
-                self._results.move_to_end(job.session_id)
-                while len(self._results) > KEEP_RESULTS:
-                    self._results.popitem(last=False)
+            out, analysis_id, res = self._in_worker(analysis_task, store.url, job.session_id, job.keep,
+                                                    list(user_effects), on_start=started, on_message=message)
+            job.analysis_id = analysis_id
+            if res is not None:
+                from analysis import transfer
+
+                self._remember(job.session_id, transfer.loads(res))
             job.result, job.state, job.progress, job.message = out, "done", 1.0, "done"
         except InputError as exc:
             job.state, job.error, job.message = "failed", str(exc), "the session cannot be analysed"
+        except WorkerDied as exc:
+            log.error("analysis job %s: %s", job.id, exc)
+            job.state, job.error, job.message = "failed", f"{exc}; start the analysis again", "the worker died"
         except Exception as exc:  # a bug must surface in the job, not kill the worker
             log.exception("analysis job %s failed", job.id)
             job.state, job.error, job.message = "failed", f"internal error: {exc}", "internal error"
         finally:
             job.finished = time.time()
+            job.started.set()
+            job.ended.set()
+
+    def _remember(self, session_id: str, res: Any) -> None:
+        with self._lock:
+            self._results[session_id] = res
+            self._results.move_to_end(session_id)
+            while len(self._results) > KEEP_RESULTS:
+                self._results.popitem(last=False)
 
     def result_for(self, session_id: str) -> Any:
-        """The in-memory analysis of a session (for the effect switches), computing the cheap part if needed."""
+        """The in-memory analysis of a session (for the effect switches), computing the cheap part if needed.
+
+        The cheap part (the nominal model, no search) stays in this thread: in the worker it would wait
+        behind a whole queued analysis."""
         with self._lock:
             res = self._results.get(session_id)
         if res is not None:
             return res
         from analysis.api import analyze_context
 
-        store = self._store()
-        rig, rec, _ = session_record(store, session_id)
+        rig, rec, _ = session_record(self._store(), session_id)
         res = analyze_context(rig, rec)
-        with self._lock:
-            self._results[session_id] = res
-            while len(self._results) > KEEP_RESULTS:
-                self._results.popitem(last=False)
+        self._remember(session_id, res)
         return res

@@ -158,7 +158,8 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         from server.monitor import monitor_factory
 
         factories = [hub] + ([recordings] if recordings is not None else []) + [monitor_factory]
-        app.state.analysis_jobs = AnalysisJobs(lambda: app.state.store) if store is not None else None
+        app.state.analysis_jobs = (AnalysisJobs(lambda: app.state.store, nice=settings.worker_nice)
+                                   if store is not None else None)
         manager = ExperimentManager(settings, await asyncio.to_thread(load_rigs, settings), ctl, factories,
                                     warm=warm_loop)
         app.state.manager = manager

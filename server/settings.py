@@ -63,6 +63,9 @@ class Settings(BaseSettings):
     frontend_dir: Path | None = Field(None, description="static dashboard (None: the repository's frontend/)")
     rig_files: list[Path] = Field(default_factory=list, description="extra rig TOML files besides the built-in rigs")
     record_sessions: bool = Field(True, description="record every experiment as a session")
+    worker_nice: int = Field(10, ge=0, le=19,
+                             description="niceness of the worker processes that run analyses, identifications "
+                                         "and imports (the web process and the control loop keep the CPU)")
     lag_window_s: float = Field(60.0, ge=1, le=3600,
                                 description="event-loop lag kept for GET /api/status (web.loop_lag_*), s")
     loop: LoopSettings = LoopSettings()

@@ -190,6 +190,12 @@ class SessionStore:
         return cls(engine, **kw)
 
     @property
+    def url(self) -> str:
+        """The database URL, password included: what another process passes to :meth:`from_url` to open
+        this store (never shown to a client)."""
+        return self.engine.url.render_as_string(hide_password=False)
+
+    @property
     def backend(self) -> str:
         """``"sqlite"`` or ``"postgresql"``."""
         return self.engine.dialect.name

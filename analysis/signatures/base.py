@@ -55,6 +55,9 @@ class Signature:
     grid: Callable[[Context], Sequence[np.ndarray]] | None = None
     smooth: bool = True  # False: grid, then bounded scalar search (no Gauss–Newton)
     doc: str = ""
+    # the arguments of analysis.usersig.generic_signature that built it (None: a library signature);
+    # its functions are closures, so another process rebuilds it from these (analysis.transfer)
+    recipe: tuple | None = field(default=None, compare=False, repr=False)
 
 
 def fmt(value: float, sigma: float | None, unit: str) -> str:

@@ -1,0 +1,105 @@
+"""CPU-bound work off the web process (issue 13): worker processes, and analysis jobs in them."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+
+import pytest
+
+WAIT = 600.0   # s: bounds a failure only; every wait below ends on an event
+
+
+def test_a_worker_process_runs_the_task_elsewhere_and_keeps_its_errors():
+    from plant.errors import RigError
+    from plant.rig import loads_rig
+    from server.workers import WorkerProcess
+
+    w = WorkerProcess("test", nice=0)
+    try:
+        pid = w.run(os.getpid)
+        assert pid == w.pid and pid != os.getpid()
+        with pytest.raises(RigError) as err:          # the type and its fields come back, not just the text
+            w.run(loads_rig, "[rig]\nname = 'x'\nkind = 'no-such-kind'\n", "bad.toml")
+        assert err.value.key and "bad.toml" in str(err.value)
+        assert w.run(os.getpid) == pid                # one process, task after task
+    finally:
+        w.close()
+
+
+def test_a_killed_worker_fails_its_task_with_a_message_and_the_next_task_gets_a_new_one():
+    import time
+
+    from server.workers import WorkerDied, WorkerProcess
+
+    w = WorkerProcess("test", nice=0)
+    running = threading.Event()
+    outcome: dict = {}
+
+    def call():
+        try:
+            w.run(time.sleep, WAIT, on_start=lambda pid: (outcome.update(pid=pid), running.set()))
+        except WorkerDied as exc:
+            outcome["error"] = str(exc)
+
+    t = threading.Thread(target=call)
+    t.start()
+    try:
+        assert running.wait(WAIT)
+        os.kill(outcome["pid"], signal.SIGKILL)
+        t.join(WAIT)
+        assert not t.is_alive()
+        assert f"pid {outcome['pid']}" in outcome["error"] and "killed by SIGKILL" in outcome["error"]
+        assert w.run(os.getpid) not in (outcome["pid"], os.getpid())
+    finally:
+        w.close()
+        t.join(WAIT)
+
+
+@pytest.fixture(scope="module")
+def store_and_session(tmp_path_factory):
+    from plant.excitation import excitation
+    from plant.rig import builtin_rig_path, load_rig
+    from plant.simulate import simulate
+    from sessions.importer import import_measurement
+    from sessions.store import SessionStore
+
+    rig = load_rig("flexarm-default")
+    rec = simulate(rig, excitation(rig, "pulses", 6.0), 6.0, ["modal_damping:ratio=0.015"], seed=5)
+    store = SessionStore.from_url(None, tmp_path_factory.mktemp("workers"))
+    sid = import_measurement(store, builtin_rig_path("flexarm-default").read_bytes(), rec.to_csv_text())
+    yield store, sid
+    store.close()
+
+
+def test_an_analysis_job_runs_in_a_worker_process_and_a_killed_one_fails_with_a_message(store_and_session):
+    from server.analysis_jobs import AnalysisJobs
+
+    store, sid = store_and_session
+    jobs = AnalysisJobs(lambda: store)
+    try:
+        first = jobs.start(sid, keep=True)
+        assert first.started.wait(WAIT)        # a worker process holds it (the analysis takes seconds)
+        killed = first.worker_pid
+        assert killed not in (None, os.getpid())
+        os.kill(killed, signal.SIGKILL)
+        assert first.ended.wait(WAIT)
+        assert first.state == "failed", first.view()
+        assert f"worker process (pid {killed}) ended" in first.error and "SIGKILL" in first.error
+        assert "start the analysis again" in first.error
+        assert store.get_session(sid)["analyses"] == []             # nothing half-stored
+
+        again = jobs.start(sid, keep=True)                           # a fresh worker takes the next job
+        assert again.ended.wait(WAIT)
+        assert again.state == "done", again.view()
+        assert again.worker_pid not in (None, killed, os.getpid())
+        assert again.view()["worker_pid"] == again.worker_pid
+        assert again.result["verdict"] == ["modal_damping"] and again.analysis_id is not None
+        assert [a["id"] for a in store.get_session(sid)["analyses"]] == [again.analysis_id]
+        # the whole result came back for the curves and switches: the final model, not the nominal
+        res = jobs.result_for(sid)
+        assert [f.sig.id for f in res.discovery.verdict] == ["modal_damping"]
+        assert res.discovery.final is not res.discovery.baseline
+    finally:
+        jobs.close()
