@@ -36,7 +36,7 @@ import numpy as np
 from plant.errors import InputError
 from plant.measurement import Record
 from plant.rig import loads_rig
-from server.workers import DEFAULT_NICE, WorkerDied, WorkerProcess, emit
+from server.workers import DEFAULT_NICE, WorkerDied, WorkerProcess, emit, worker_store
 
 log = logging.getLogger(__name__)
 
@@ -140,19 +140,6 @@ class Job:
         if with_result and self.result is not None:
             out["result"] = self.result
         return out
-
-
-_stores: dict[str, Any] = {}   # in a worker process: one store per URL, opened (and migrated) once
-
-
-def worker_store(url: str) -> Any:
-    """The session store at ``url``, opened once per worker process."""
-    store = _stores.get(url)
-    if store is None:
-        from sessions.store import SessionStore
-
-        store = _stores[url] = SessionStore.from_url(url)
-    return store
 
 
 def analysis_task(store_url: str, session_id: str, keep: bool,

@@ -5,6 +5,7 @@ Lifespan, opened in this order and closed in the mirror order::
     event-loop lag probe (server.lag; /api/status reports it)
     session store (migrated; crashed recorders' spools stored, their sessions marked 'crashed'; an
         unreachable database is retried in the background and session routes answer 503 meanwhile)
+    analysis jobs, imports, identifications (each a niced worker process, started on first use: server.workers)
     experiment manager (a warm loop process; per-experiment tick consumers)
     E-stop endpoint (its own thread and port: server.routes.estop.EstopServer)
     3D view (viser on loopback, its publisher thread; a tick consumer per experiment)
@@ -12,6 +13,7 @@ Lifespan, opened in this order and closed in the mirror order::
     3D view: publisher and viser stopped
     E-stop endpoint: closed
     experiment manager: every running experiment stopped ('stopped'), loops joined
+    the worker processes: stopped (a job still running fails, saying so)
     session store: recordings flushed and closed, store closed
 
 Tests use ``with TestClient(create_app(settings)) as client:`` so the lifespan runs.
@@ -160,6 +162,13 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         factories = [hub] + ([recordings] if recordings is not None else []) + [monitor_factory]
         app.state.analysis_jobs = (AnalysisJobs(lambda: app.state.store, nice=settings.worker_nice)
                                    if store is not None else None)
+        from server.imports import ImportWorker
+
+        app.state.imports = ImportWorker(settings.worker_nice) if store is not None else None
+        from server.workers import RequestWorker
+
+        app.state.identify = RequestWorker("identification", settings.worker_nice, ("analysis.identify",),
+                                           lost="the identification was lost")
         manager = ExperimentManager(settings, await asyncio.to_thread(load_rigs, settings), ctl, factories,
                                     warm=warm_loop)
         app.state.manager = manager
@@ -187,6 +196,11 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
             sys.setswitchinterval(switch)
             if app.state.analysis_jobs is not None:
                 app.state.analysis_jobs.close()
+            if app.state.imports is not None:
+                app.state.imports.close()
+                app.state.imports = None
+            app.state.identify.close()
+            app.state.identify = None
             if recordings is not None:
                 recordings.join()
             if store is not None:
@@ -244,15 +258,22 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
     app.state.lag = None
     app.state.estop_server = None
     app.state.analysis_jobs = None
+    app.state.imports = None
+    app.state.identify = None
     app.state.programmes = {}
     if sessions_available() and importlib.util.find_spec("sessions.api") is not None:
         from sessions.api import make_router
+        from sessions.importer import import_measurement
 
         from server.auth import require_operator, require_viewer
 
+        def importer(*args: Any, **kw: Any) -> str:   # the lifespan's import worker (server.imports)
+            run = app.state.imports or import_measurement
+            return run(*args, **kw)
+
         # the lifespan opens the store after the routes exist: the router asks for it per request
         app.include_router(make_router(lambda: app.state.store, require_viewer, require_operator,
-                                       software_version=__version__))
+                                       software_version=__version__, importer=importer))
 
     frontend = settings.frontend_dir or REPO_FRONTEND
     if (frontend / "index.html").is_file():

@@ -54,6 +54,19 @@ def emit(payload: Any) -> None:
             _conn.send(("message", payload))
 
 
+_stores: dict[str, Any] = {}   # in a worker process: one session store per URL, opened (and migrated) once
+
+
+def worker_store(url: str) -> Any:
+    """From a task: the session store at ``url`` (``SessionStore.url``), opened once per worker process."""
+    store = _stores.get(url)
+    if store is None:
+        from sessions.store import SessionStore
+
+        store = _stores[url] = SessionStore.from_url(url)
+    return store
+
+
 def exit_status(code: int | None) -> str:
     """``exit code 1`` / ``killed by SIGKILL`` for a process's ``exitcode``."""
     if code is None:
@@ -246,3 +259,39 @@ class WorkerProcess:
                 self._reap()
             finally:
                 self._busy.release()
+
+
+class RequestWorker:
+    """A :class:`WorkerProcess` for a request that waits for its answer (an import, an identification).
+
+    Requests take turns; more than ``max_waiting`` running or waiting is an HTTP 429, and a worker
+    that dies mid-request an HTTP 503 naming what was lost (``lost``: "nothing was imported").
+    """
+
+    def __init__(self, name: str, nice: int = DEFAULT_NICE, preload: tuple[str, ...] = (), max_waiting: int = 4,
+                 lost: str = "the request was lost"):
+        self.worker = WorkerProcess(name, nice, preload)
+        self.max_waiting, self.lost = int(max_waiting), lost
+        self._waiting = 0
+        self._lock = threading.Lock()
+
+    def run(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """``fn(*args)`` in the worker (see :meth:`WorkerProcess.run`), or HTTPException 429 / 503."""
+        from fastapi import HTTPException
+
+        with self._lock:
+            if self._waiting >= self.max_waiting:
+                raise HTTPException(429, f"{self._waiting} {self.worker.name} requests are running or waiting "
+                                         f"(at most {self.max_waiting}); try again when one has finished",
+                                    headers={"Retry-After": "5"})
+            self._waiting += 1
+        try:
+            return self.worker.run(fn, *args)
+        except WorkerDied as exc:
+            raise HTTPException(503, f"{exc}; {self.lost} (try again)") from None
+        finally:
+            with self._lock:
+                self._waiting -= 1
+
+    def close(self) -> None:
+        self.worker.close()

@@ -108,7 +108,8 @@ def _json_column(x: np.ndarray) -> list[float | None]:
 
 def make_router(store: SessionStore | Callable[[], SessionStore | None], require_viewer: Callable,
                 require_operator: Callable, *, max_upload_bytes: int = MAX_UPLOAD_BYTES,
-                software_version: str | None = None) -> APIRouter:
+                software_version: str | None = None,
+                importer: Callable[..., str] = import_measurement) -> APIRouter:
     """The ``/api/sessions`` routes on ``store``.
 
     Parameters
@@ -120,6 +121,9 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         for a missing or insufficient token; what the operator's returns names
         the importing user (a string, or its ``name`` or ``role``)
     max_upload_bytes : larger uploads are refused with 413
+    importer : called as :func:`sessions.importer.import_measurement` is (store, rig bytes, CSV
+        bytes, keywords) to validate and store an upload; the server passes one that runs it in
+        a worker process. An ``HTTPException`` it raises is the answer
     """
     # 503: the store is not open, or unreachable (sessions.store.StoreUnavailable, mapped by the app)
     router = APIRouter(prefix="/api/sessions", tags=["sessions"],
@@ -230,15 +234,14 @@ def make_router(store: SessionStore | Callable[[], SessionStore | None], require
         csv_bytes = _read(measurement, max_upload_bytes)
         csv_source = measurement.filename or "measurement.csv"
         try:
-            sid = import_measurement(the_store(), rig_bytes, csv_bytes, user=_user(who),
-                                     rig_source=rig_source, csv_source=csv_source,
-                                     software_version=software_version)
+            sid = importer(the_store(), rig_bytes, csv_bytes, user=_user(who),
+                           rig_source=rig_source, csv_source=csv_source, software_version=software_version)
         except RigError as exc:
             return JSONResponse({"detail": input_error_detail(exc, "rig")}, status_code=422)
         except InputError as exc:
             return JSONResponse({"detail": input_error_detail(exc, "measurement")}, status_code=422)
-        except StoreUnavailable:
-            raise                  # 503 with the reason (the app's handler)
+        except (StoreUnavailable, HTTPException):
+            raise                  # 503 with the reason (the app's handler); the importer's own answer
         except sa.exc.SQLAlchemyError:
             log.exception("import of %s: the store failed", csv_source)
             raise HTTPException(503, "the session store failed; nothing was imported (try again)") from None

@@ -18,7 +18,7 @@ import difflib
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from fastapi import APIRouter, Body, HTTPException, Query, Request
+from fastapi import APIRouter, Body, HTTPException, Query, Request, Response
 from pydantic import BaseModel, ConfigDict, Field, StrictInt, StrictStr
 
 from plant.rig import dumps_rig, loads_rig
@@ -94,20 +94,41 @@ def session_record(store: Any, info: dict[str, Any], t0: float | None = None, t1
     return record_from_arrays(t, keep, {"session": info["id"]})
 
 
-@router.post("/api/identify/sessions/{session_id}", responses=responses(400, 401, 404, 422, 503), summary="Identify the rig from a recorded session")
-def identify_session(session_id: str, request: Request, _: Viewer,
-                     body: Annotated[IdentifyBody, Body()] = IdentifyBody()) -> dict[str, Any]:
+def identify_task(store_url: str, info: dict[str, Any], body: dict[str, Any]) -> bytes:
+    """In the identification worker process: :func:`identify_stored` on the store at ``store_url``."""
+    from server.workers import worker_store
+
+    return identify_stored(worker_store(store_url), info, body)
+
+
+def identify_stored(store: Any, info: dict[str, Any], body: dict[str, Any]) -> bytes:
+    """Identify the rig from a stored session (``info``: its row; ``body``: an IdentifyBody's fields).
+
+    Returns the JSON answer, encoded where it is computed (a big answer is milliseconds of GIL)."""
     from analysis.identify import identify
 
+    rig = loads_rig(info["rig_toml"], source=f"session {info['id']}")
+    rec = session_record(store, info, body["t0"], body["t1"])
+    out = identify(rig, rec, method=body["method"], hub=body["hub"], structure=body["structure"],
+                   max_modes=body["max_modes"])
+    out["session_id"] = info["id"]
+    out["session_rig_digest"] = info.get("rig_digest")
+    return json_response(out).body
+
+
+@router.post("/api/identify/sessions/{session_id}", responses=responses(400, 401, 404, 422, 429, 503), summary="Identify the rig from a recorded session")
+def identify_session(session_id: str, request: Request, _: Viewer,
+                     body: Annotated[IdentifyBody, Body()] = IdentifyBody()) -> dict[str, Any]:
+    """Runs in a worker process (``app.state.identify``, issue 13); 429 when four already wait for it."""
     info = _session(request, session_id)
     if not info.get("rig_toml"):
         raise HTTPException(422, f"session {session_id} has no rig file stored")
-    rig = loads_rig(info["rig_toml"], source=f"session {session_id}")
-    rec = session_record(_store(request), info, body.t0, body.t1)
-    out = identify(rig, rec, method=body.method, hub=body.hub, structure=body.structure, max_modes=body.max_modes)
-    out["session_id"] = session_id
-    out["session_rig_digest"] = info.get("rig_digest")
-    return json_response(out)   # encoded in this worker thread, not on the event loop
+    worker = getattr(request.app.state, "identify", None)
+    if worker is None:   # no lifespan ran (an app built but not started): the same work, here
+        data = identify_stored(_store(request), info, body.model_dump())
+    else:
+        data = worker.run(identify_task, _store(request).url, info, body.model_dump())
+    return Response(data, media_type="application/json")
 
 
 @router.get("/api/identify/thesis-shapes", responses=responses(401, 404, 422), summary="Thesis mode-shape tables (25 trials) against a rig's model")

@@ -103,3 +103,35 @@ def test_an_analysis_job_runs_in_a_worker_process_and_a_killed_one_fails_with_a_
         assert res.discovery.final is not res.discovery.baseline
     finally:
         jobs.close()
+
+
+def test_imports_and_identifications_run_in_worker_processes_and_keep_their_answers(tmp_path):
+    from fastapi.testclient import TestClient
+
+    from plant.excitation import excitation
+    from plant.rig import builtin_rig_path, load_rig
+    from plant.simulate import simulate
+    from server.app import create_app
+    from srvhelp import OP, VI, controllers, make_settings
+
+    rig = load_rig("flexarm-default")
+    csv = simulate(rig, excitation(rig, "pulses", 3.0), 3.0, [], seed=2).to_csv_text()
+    app = create_app(make_settings(tmp_path), controllers=controllers(), warm_loop=False)
+    with TestClient(app) as c:
+        bad = c.post("/api/sessions/import", headers=OP, data={"rig_name": "flexarm-default"},
+                     files={"measurement": ("bad.csv", csv.replace("\n", "\nnot,a,number\n", 1))})
+        assert bad.status_code == 422, bad.text
+        detail = bad.json()["detail"][0]
+        assert detail["loc"] == ["body", "measurement"] and "bad.csv" in detail["msg"]   # the parser's words
+        imports = c.app.state.imports.requests.worker
+        assert imports.pid not in (None, os.getpid())
+        r = c.post("/api/sessions/import", headers=OP, files={"measurement": ("m.csv", csv),
+                                                              "rig": ("r.toml", builtin_rig_path("flexarm-default").read_bytes())})
+        assert r.status_code == 201, r.text
+        sid = r.json()["id"]
+        assert c.get(f"/api/sessions/{sid}", headers=VI).json()["kind"] == "imported"
+        # 3 s of pulses hold no free vibration to identify: the worker's InputError is still a 422 naming its key
+        out = c.post(f"/api/identify/sessions/{sid}", headers=VI, json={})
+        assert out.status_code == 422, out.text
+        assert out.json()["detail"][0]["type"] == "input_error" and out.json()["detail"][0]["loc"][1]
+        assert c.app.state.identify.worker.pid not in (None, os.getpid(), imports.pid)
