@@ -7,7 +7,7 @@ Lifespan, opened in this order and closed in the mirror order::
         unreachable database is retried in the background and session routes answer 503 meanwhile)
     analysis jobs, imports, identifications (each a niced worker process, started on first use: server.workers)
     experiment manager (a warm loop process; per-experiment tick consumers)
-    E-stop endpoint (its own thread and port: server.routes.estop.EstopServer)
+    E-stop endpoint (its own process and port: server.routes.estop.EstopServer)
     3D view (viser on loopback, its publisher thread; a tick consumer per experiment)
     ── serving ──
     3D view: publisher and viser stopped
@@ -174,8 +174,9 @@ def create_app(settings: Settings | None = None, *, controllers: Any = None, war
         app.state.manager = manager
         from server.routes.estop import EstopServer
 
-        estop_server = EstopServer(manager, app.state.tokens, loop, settings.host, settings.estop_port,
-                                   web_port=settings.port, origins=settings.estop_origins).start()
+        estop_server = await asyncio.to_thread(   # a process of its own: start-up is its imports, off the loop
+            EstopServer(manager, app.state.tokens, loop, settings.host, settings.estop_port,
+                        web_port=settings.port, origins=settings.estop_origins).start)
         app.state.estop_server = estop_server
         from server.view3d import open_view3d   # the 3D view (viser on loopback; /viser/ relays to it)
 

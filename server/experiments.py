@@ -218,6 +218,8 @@ class ExperimentManager:
         self._closing = False
         self._tasks: set[asyncio.Task] = set()   # keep references: the loop holds tasks only weakly
         self._estop_requested = False   # set by estop_now (any thread), cleared by reset_estop
+        # the E-stop endpoint's process (server.routes.estop.EstopServer): told of every ring, it flags them itself
+        self.estop_hooks: Any = None
         self.resetting: set[str] = set()   # rigs whose drives a fault reset has open (routes/drivers.py)
         self.estop_requests = 0
 
@@ -303,7 +305,7 @@ class ExperimentManager:
         if body["rig"] in self.resetting:
             raise Conflict(f"rig {body['rig']!r}: a fault reset is under way; start again when it has answered")
 
-        if self.estop["latched"] or self._estop_requested:   # an E-stop came in while the request was checked
+        if self.estop["latched"] or self._estop_flagged():   # an E-stop came in while the request was checked
             raise Conflict("the E-stop is latched: reset it (POST /api/estop/reset) before starting")
 
         exp = Experiment(uuid.uuid4().hex[:12], body["rig"], rig, source, body["driver"],
@@ -315,7 +317,9 @@ class ExperimentManager:
         loop = asyncio.get_running_loop()
         exp._started = loop.create_future()
         self.experiments[exp.id] = exp
-        if self._estop_requested:   # estop_now() ran in its thread before it could see this ring
+        if self.estop_hooks is not None:   # before the check below: the endpoint reads the pipe when it fires
+            self.estop_hooks.add_ring(exp.id, exp.ring.name)
+        if self._estop_flagged():   # an E-stop fired (here or in the endpoint) before it could see this ring
             exp.ring.request_estop()
         try:
             exp.proc = await asyncio.to_thread(self._hand_over, exp, rig, ctl)
@@ -375,6 +379,8 @@ class ExperimentManager:
 
     def _discard(self, exp: Experiment) -> None:
         self.experiments.pop(exp.id, None)
+        if self.estop_hooks is not None:
+            self.estop_hooks.remove_ring(exp.id)
         if exp.ring is not None:
             exp.ring.close()
             exp.ring.unlink()
@@ -474,6 +480,8 @@ class ExperimentManager:
         if not self.running():   # warm the next spare now, not beside a running loop (LoopPool)
             self._pool.refill()
         if exp.ring is not None:
+            if self.estop_hooks is not None:
+                self.estop_hooks.remove_ring(exp.id)
             ring, exp.ring = exp.ring, None
             ring.unlink()
             ring.close()
@@ -601,7 +609,13 @@ class ExperimentManager:
         await asyncio.gather(*(self.stop(e, "estop", f"E-stop by {by}") for e in running))
         return dict(self.estop)
 
+    def _estop_flagged(self) -> bool:
+        """Has an E-stop been requested since the last reset, here or at the endpoint's process?"""
+        return self._estop_requested or (self.estop_hooks is not None and self.estop_hooks.requested())
+
     def reset_estop(self) -> dict[str, Any]:
+        if self.estop_hooks is not None:
+            self.estop_hooks.reset()
         self._estop_requested = False
         self.estop.update(latched=False, since=None, by=None, stopped=[])
         return dict(self.estop)
