@@ -55,7 +55,7 @@ class Settings(BaseSettings):
     viewer_token: str | None = Field(None, min_length=8, description="may read (None: generated at start-up)")
     viser_port: int = Field(8080, ge=0, le=65535, description="internal port of the 3D view (loopback only)")
     estop_port: int = Field(0, ge=0, le=65535,
-                            description="port of the dedicated E-stop endpoint (its own thread, not the event loop; "
+                            description="port of the dedicated E-stop endpoint (its own process, not the event loop; "
                                         "0: any free port, announced in GET /api/status as estop_endpoint)")
     estop_origins: list[str] = Field(default_factory=list,
                                      description="browser origins allowed to call the E-stop endpoint besides "

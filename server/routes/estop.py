@@ -307,6 +307,11 @@ class EstopServer:
         self._reader: threading.Thread | None = None
 
     @property
+    def pid(self) -> int | None:
+        """The endpoint process's pid."""
+        return self._proc.pid
+
+    @property
     def requests(self) -> dict[str, int]:
         """Requests answered so far, by method (preflights among them)."""
         return endpoint_info(self.port, self._counts)["requests"]

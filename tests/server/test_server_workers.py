@@ -135,3 +135,12 @@ def test_imports_and_identifications_run_in_worker_processes_and_keep_their_answ
         assert out.status_code == 422, out.text
         assert out.json()["detail"][0]["type"] == "input_error" and out.json()["detail"][0]["loc"][1]
         assert c.app.state.identify.worker.pid not in (None, os.getpid(), imports.pid)
+
+
+def test_the_estop_endpoint_is_a_process_of_its_own(client):
+    from srvhelp import VI
+
+    es = client.app.state.estop_server
+    assert es.pid not in (None, os.getpid())
+    st = client.get("/api/status", headers=VI).json()["estop_endpoint"]
+    assert st["port"] == es.port and st["scheduler"] in ("SCHED_FIFO 1", "SCHED_OTHER")
