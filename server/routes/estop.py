@@ -377,7 +377,7 @@ class EstopServer:
                 self.trigger(msg[1])
 
     def info(self) -> dict[str, Any]:
-        return {**endpoint_info(self.port, self._counts), "scheduler": self.policy}
+        return {**endpoint_info(self.port, self._counts), "scheduler": self.policy, "alive": self._proc.is_alive()}
 
     def origin_allowed(self, origin: str) -> bool:
         return origin_allowed(origin, self.origins, self.web_port)

@@ -42,7 +42,8 @@ def status(manager: Manager, request: Request, who: Viewer,
     ``loop_lag_max_ms``, how late its event loop ran a repeating 10 ms timer
     over the last ``loop_lag_window_s`` (server.lag). ``estop_endpoint`` is
     the dedicated E-stop (``POST http://<this host>:<port><path>`` with the
-    operator token; it does not wait for the event loop)."""
+    operator token; its own process: it does not wait for the event loop; ``alive``
+    false, and a warning, if that process has ended)."""
     exps = []
     warnings: list[str] = []
     for e in manager.running():
@@ -65,9 +66,13 @@ def status(manager: Manager, request: Request, who: Viewer,
     lag = getattr(request.app.state, "lag", None)
     web = lag.stats(lag_window_s) if lag is not None else {"loop_lag_p99_ms": None, "loop_lag_max_ms": None}
     es = getattr(request.app.state, "estop_server", None)
+    endpoint = es.info() if es is not None else None
+    if endpoint is not None and not endpoint["alive"]:
+        warnings.append("the dedicated E-stop endpoint's process has ended: the dashboard falls back to "
+                        "POST /api/estop; restart the server")
     return {"version": __version__, "role": who.role, "estop": manager.estop, "experiments": exps, "warnings": warnings,
             "max_experiments": manager.settings.loop.max_experiments, "web": web,
-            "estop_endpoint": es.info() if es is not None else None, "store": _store(request)}
+            "estop_endpoint": endpoint, "store": _store(request)}
 
 
 def _store(request: Request) -> dict[str, Any] | None:

@@ -143,4 +143,4 @@ def test_the_estop_endpoint_is_a_process_of_its_own(client):
     es = client.app.state.estop_server
     assert es.pid not in (None, os.getpid())
     st = client.get("/api/status", headers=VI).json()["estop_endpoint"]
-    assert st["port"] == es.port and st["scheduler"] in ("SCHED_FIFO 1", "SCHED_OTHER")
+    assert st["port"] == es.port and st["scheduler"] in ("SCHED_FIFO 1", "SCHED_OTHER") and st["alive"] is True
