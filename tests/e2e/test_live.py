@@ -57,7 +57,9 @@ def test_live_run_setpoint_gains_estop(server, page):
     # a setpoint change moves θ, and the 3D scene's hub and beam with it
     scene0 = server.view3d()["nodes"]
     page.fill("#sp-theta", "0.5")
-    page.fill("#sp-duration", "0.8")
+    # a quick move (0.3 s) bends the beam by several times its ringing at rest (a 0.8 s one only about
+    # 0.01 m drawn, which the 3D view's frames can miss on a loaded machine)
+    page.fill("#sp-duration", "0.3")
     page.click("#sp-apply")
     page.wait_for_selector("#sp-error:empty", state="attached")
     seen = []

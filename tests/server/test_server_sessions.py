@@ -42,7 +42,11 @@ def test_experiment_is_recorded_with_events_and_end_reason(client):
     assert kinds[:2] == ["setpoint", "gains"] and kinds[-1] == "stopped"
     cycles = client.get(f"/api/experiments/{eid}", headers=VI).json()
     assert info["n_samples"] > 600 and info["channels"][:4] == ["t", "cycle", "period", "lateness"]
-    r = client.get(f"/api/sessions/{sid}/samples", params={"channels": "cycle,torque"}, headers=VI)
+    # the last samples themselves (the whole session would come decimated to 2000 points, and its last
+    # point is the last sample only when the step happens to land on it: a loaded machine records more)
+    r = client.get(f"/api/sessions/{sid}/samples", params={"channels": "cycle,torque", "t0": info["t_last"] - 0.01},
+                   headers=VI)
+    assert r.json()["step"] == 1
     col = r.json()["columns"]
     assert col["torque"][-1] == 0.0 and cycles["state"] == "stopped"
 
