@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=60.0)
     ap.add_argument("--only", choices=("idle", "busy"))
-    ap.add_argument("--watchdog-cycles", type=int, help="loop.watchdog_cycles (default: the server's)")
+    ap.add_argument("--watchdog-cycles", type=int, help="loop.watchdog_cycles (default: the server's loop.watchdog_ms)")
     args = ap.parse_args(argv)
     result: dict = {"seconds": args.seconds}
     for busy in (False, True):

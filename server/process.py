@@ -194,7 +194,7 @@ def _run(spec: LoopSpec, cmd_conn, evt_conn) -> None:
 
     runner = LoopRunner(driver, spec.controller, rig.sampling.period, MonotonicClock(spec.loop.spin_us * 1e-6),
                         rig=rig, ring=ring, setpoint=None if spec.setpoint is None else np.asarray(spec.setpoint),
-                        watchdog_cycles=spec.loop.watchdog_cycles, limit_margin=spec.loop.limit_margin,
+                        watchdog_cycles=spec.loop.watchdog_for(rig.sampling.period), limit_margin=spec.loop.limit_margin,
                         notify=notify)
     try:   # compile/warm the controller's step on a throw-away copy
         copy.deepcopy(spec.controller).step(np.zeros(n_outputs(rig)), np.zeros_like(runner._ref))

@@ -7,6 +7,7 @@ Nested parts use ``__``: ``ARMLAB_LOOP__PRIORITY=80``.
 
 from __future__ import annotations
 
+import math
 import secrets
 from pathlib import Path
 
@@ -23,11 +24,26 @@ class LoopSettings(BaseModel):
     priority: int = Field(50, ge=1, le=99, description="SCHED_FIFO priority")
     cpu: int | None = Field(None, ge=0, description="pin the loop process to this CPU (None: no pinning)")
     spin_us: float = Field(200.0, ge=0, le=5000, description="busy-wait this long before each deadline")
-    watchdog_cycles: int = Field(3, ge=1, le=100, description="cycles without fresh data before driver-timeout")
+    watchdog_ms: float = Field(10.0, gt=0, le=1000,
+                               description="driver-timeout after this long without fresh data, ms (whole cycles, at "
+                                           "least 2); the default's budget is in docs/server.md")
+    watchdog_cycles: int | None = Field(None, ge=1, le=10000,
+                                        description="the watchdog in cycles instead (overrides watchdog_ms)")
     limit_margin: float = Field(0.01, ge=0, description="rad or m beyond the soft joint limits before a limit stop")
     ring_seconds: float = Field(32.0, ge=1, le=600, description="telemetry kept in shared memory, s")
     max_experiments: int = Field(2, ge=1, le=16, description="experiments running at the same time")
     start_timeout_s: float = Field(20.0, gt=0, description="wait this long for a loop process to open its driver")
+
+
+    def watchdog_for(self, period_s: float) -> int:
+        """Stale cycles in a row before ``driver-timeout`` at sample period ``period_s`` (s).
+
+        ``watchdog_ms`` rounded up to whole cycles, never fewer than 2 (one-cycle-old data is not stale,
+        so a single late frame must not end a run); ``watchdog_cycles`` when it is set.
+        """
+        if self.watchdog_cycles is not None:
+            return self.watchdog_cycles
+        return max(2, math.ceil(self.watchdog_ms * 1e-3 / period_s - 1e-9))
 
 
 class StreamSettings(BaseModel):
