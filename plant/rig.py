@@ -287,7 +287,8 @@ class _Reader:
                 raise self.fail(full, None, rule or _RULES[kind])
             return default
         v = _check(full, tab[key], kind, self)
-        check_range(full, v, self.source)
+        if kind != "any":   # an "any" value is the caller's to check (e.g. model.modes: an integer or "auto")
+            check_range(full, v, self.source)
         return v
 
 

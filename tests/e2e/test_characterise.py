@@ -20,7 +20,7 @@ pytestmark = pytest.mark.browser
 
 F_MODEL = (9.4232, 25.1454)         # hub-free frequencies of the default rig (its default structure, 2 pinned-free
                                     # modes, is the continuum's: physics-notes §2), Hz
-ZETA_TRUE = (0.0347, 0.0432)        # the released arm's damping with modal_damping:ratio=0.01 (idhelp.damped_truth)
+ZETA_TRUE = (0.01, 0.01)            # the released arm's damping with modal_damping:ratio=0.01: the ratio itself
 
 
 @pytest.fixture(scope="module")
@@ -192,7 +192,9 @@ def test_sweep_run_on_the_simulator(server, page):
     open_page(server, page)
     page.locator("label[for='cz-kind-sweep']").click()
     assert page.is_hidden("#cz-f0") and page.is_visible("#cz-hold")      # PRBS: a bit time, no chirp band
-    page.fill("#cz-effects", "modal_damping:ratio=0.01")
+    # ζ = 3 %: a 10 s sweep's 0.49 Hz lines resolve mode 1's 0.57 Hz half-power band; at 1 % (0.19 Hz) a
+    # record this short cannot (docs/identify.md: the sweep's resolution)
+    page.fill("#cz-effects", "modal_damping:ratio=0.03")
     # a refused programme: the server names the field, nothing is left running
     assert "gains.amplitude = 50" in refused_run(server, page, "amplitude", "50", "peak torque")
 
