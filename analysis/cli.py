@@ -110,7 +110,13 @@ def run_modeshapes(args: argparse.Namespace) -> int:
             pct = r["theory_error_percent"][k]
             print(f"  {k + 1:>5} {r['measured_mean'][k]:>12.6g} {r['measured_std'][k]:>10.2g} {r['theory'][k]:>12.6g} "
                   f"{r['theory_error'][k]:>+11.3g} {'' if pct is None else f'{pct:+.2f}':>8}")
+        o = r["own_arm"]
+        print(f"  its own arm (η = {o['eta']:.3g} ± {o['eta_sd']:.2g}" + (f", μ = {o['mu']:.3g} ± {o['mu_sd']:.2g}"
+              if r["tip_mass"] else "") + f"; {o['hub']}): point 2 {o['shape'][1]:.5g}, "
+              f"z = {o['z_point2']:+.1f}{'  FLAGGED (|z| > 3)' if o['flagged'] else ''}")
         if rig is not None:
             for b, v in r["model"].items():
                 print(f"  {rig.name} {b}: " + ", ".join(f"{s:.5g} ({e:+.3g})" for s, e in zip(v["shape"], v["error"])))
+    if rows:
+        print(rows[0]["own_arm"]["note"])
     return 0

@@ -9,6 +9,8 @@ way), for ``armlab modeshapes`` and the dashboard's plot.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
 from plant.flexarm.model import arm_model
@@ -40,6 +42,7 @@ def compare(name: str, rig: FlexArmRig | None = None) -> dict:
             sh = _model_at(rig, t, b)
             out["model"][b] = {"shape": sh.tolist(), "error": (t.mean - sh).tolist()}
         out["model_rig"] = rig.name
+    out["own_arm"] = own_arm(name)
     return out
 
 
@@ -61,3 +64,78 @@ def curve(name: str, rig: FlexArmRig | None = None, points: int = 101) -> dict:
         phi = m.modes.shape_xi(np.append(xi, t.xi[-1]))[t.mode - 1]
         out["model"] = (phi[:-1] / phi[-1]).tolist()
     return out
+
+
+# --------------------------------------------------------------------------- the thesis's own arms
+# Each thesis table is of one of the thesis's arms (thick, thin, double thin; with or without its tip mass),
+# whose hubs are heavy beside their beams. Comparing it with the user's rig (a light hub: η ≈ 0.01) compares
+# two different arms. So each arm gets its own nondimensional model, fitted to its own tables: the hub ratio
+# η = I_h/(ρAL³) from the tables without the tip mass, the tip ratio μ = M/(ρAL) from those with it (tip
+# inertia neglected), pinned-free modes (physics-notes §2).
+
+SE_FLOOR = 1e-4   # the tables' last printed digit: the standard error is never taken below it
+NOTE = ("Three points normalised to the third: point 3 is 1 by construction and point 1, at the clamp, is near "
+        "0, so each table carries one informative number (point 2). A MAC over three such points cannot tell "
+        "mode shapes apart; the point-2 gap in standard errors (z) is the test.")
+
+
+def _own_shape(t: MeasuredTable, eta: float, mu: float) -> np.ndarray:
+    from plant.flexarm.modes import arm_modes
+    phi = arm_modes("pinned-free", t.mode, 1.0, mu, 0.0, eta).shape_xi(t.xi)[t.mode - 1]
+    return phi / phi[-1]
+
+
+def _se(t: MeasuredTable) -> float:
+    """Standard error of the table's point-2 mean (sd/√n, at least the printed digit)."""
+    return max(float(t.std[1]) / np.sqrt(len(t.trials)), SE_FLOOR)
+
+
+def _fit_ratio(tables: list[MeasuredTable], shape) -> tuple[float, float]:
+    """(value, sd) of one ratio r > 0 fitted in ln r ∈ [−9, 6] to the tables' point 2 by weighted least
+    squares (one parameter: a bounded Brent search, then the sd from the residuals' slope)."""
+    from scipy.optimize import minimize_scalar
+
+    def res(lr: float) -> np.ndarray:
+        return np.array([(shape(t, float(np.exp(lr)))[1] - t.mean[1]) / _se(t) for t in tables])
+    best = minimize_scalar(lambda lr: float(res(lr) @ res(lr)), bounds=(-9.0, 6.0), method="bounded",
+                           options={"xatol": 1e-3})
+    lr = float(best.x)
+    J = (res(lr + 1e-4) - res(lr - 1e-4)) / 2e-4
+    dof = max(1, len(tables) - 1)
+    scale = max(1.0, float(best.fun) / dof)    # the fit's scatter where it exceeds the tables' own errors
+    sd_ln = float(np.sqrt(scale / max(float(J @ J), 1e-300)))
+    r = float(np.exp(lr))
+    return r, r * sd_ln
+
+
+def fit_arm(tables: list[MeasuredTable]) -> dict:
+    """η (from the tables without a tip mass) and μ (from those with it, η held) of one arm, ±1 sd."""
+    bare = [t for t in tables if not t.tip]
+    eta, eta_sd = _fit_ratio(bare, lambda t, x: _own_shape(t, x, 0.0))
+    tipped = [t for t in tables if t.tip]
+    mu, mu_sd = _fit_ratio(tipped, lambda t, x: _own_shape(t, eta, x)) if tipped else (0.0, 0.0)
+    return {"eta": eta, "eta_sd": eta_sd, "mu": mu, "mu_sd": mu_sd, "tables": [t.name for t in tables]}
+
+
+@lru_cache(maxsize=None)
+def thesis_arm(arm: str) -> dict:
+    """The thesis arm ``arm`` ("thick", "thin", "double_thin") as nondimensional ratios fitted to its tables:
+    {"arm", "eta", "eta_sd", "mu", "mu_sd", "tables"} (η = I_h/(ρAL³), μ = M/(ρAL) of its tip mass, ±1 sd)."""
+    tabs = [t for t in measured_tables() if t.arm == arm]
+    if not tabs:
+        raise ValueError(f"arm {arm!r}: the thesis has thick, thin and double_thin")
+    return {"arm": arm, **fit_arm(tabs)}
+
+
+def own_arm(name: str, arms: dict | None = None) -> dict:
+    """One table against its own arm's fitted model: the shape at the points, the error, point 2's z."""
+    t = measured_table(name)
+    a = (arms or {}).get(t.arm) or thesis_arm(t.arm)
+    sh = _own_shape(t, a["eta"], a["mu"] if t.tip else 0.0)
+    z = float((t.mean[1] - sh[1]) / _se(t))
+    # a hub this heavy pins the beam's root as a clamp would: its tables bound η from below, no more
+    hub = ("the hub acts as a clamp: the tables cannot tell it from one" if a["eta_sd"] > a["eta"]
+           else "a heavy hub" if a["eta"] > 1 else "a light hub")
+    return {"hub": hub, "eta": a["eta"], "eta_sd": a["eta_sd"], "mu": a["mu"] if t.tip else 0.0,
+            "mu_sd": a["mu_sd"] if t.tip else 0.0, "shape": sh.tolist(), "error": (t.mean - sh).tolist(),
+            "z_point2": z, "flagged": bool(abs(z) > 3.0), "note": NOTE}

@@ -55,7 +55,9 @@ export class ModeShapePanel {
     this.current = t;
     this.plot.setData(t.curve.xi, [t.curve.theory, t.curve.model ?? t.curve.xi.map(() => null)]);
     const model = t.model ? Object.entries(t.model) : [];
-    const head = ['ξ', 'measured (mean ± sd)', 'theory', 'theory error', ...model.map(([b]) => `model, ${b}`)];
+    const own = t.own_arm;
+    const head = ['ξ', 'measured (mean ± sd)', 'theory', 'theory error', ...(own ? ['its own arm'] : []),
+      ...model.map(([b]) => `this rig, ${b}`)];
     this.table.replaceChildren(h('table', { class: 'metrics', id: 'modeshape-values' },
       h('caption', { class: 'muted' }, `${t.table}: mode ${t.mode} of the ${t.arm} arm${t.tip_mass ? ' with the tip mass' : ''}`),
       h('thead', {}, h('tr', {}, ...head.map((x) => h('th', { scope: 'col' }, x)))),
@@ -64,7 +66,14 @@ export class ModeShapePanel {
         h('td', {}, `${num(t.measured_mean[i], 4)} ± ${sd(t.measured_std[i], t.measured_mean[i])}`),
         h('td', {}, num(t.theory[i], 4)),
         h('td', {}, t.theory_error_percent[i] == null ? '–' : `${t.theory_error_percent[i].toFixed(1)} %`),
-        ...model.map(([, m]) => h('td', {}, `${num(m.shape[i], 4)} (${errPct(t.measured_mean[i], m.shape[i])})`)))))));
+        ...(own ? [h('td', {}, `${num(own.shape[i], 4)} (${errPct(t.measured_mean[i], own.shape[i])})`)] : []),
+        ...model.map(([, m]) => h('td', {}, `${num(m.shape[i], 4)} (${errPct(t.measured_mean[i], m.shape[i])})`))))),
+      own ? h('p', { class: own.flagged ? 'help ownarm flagged' : 'help ownarm' },
+        `Its own arm: the ${t.arm} arm's hub ratio η = I_h/(ρAL³) = ${num(own.eta, 3)} ± ${num(own.eta_sd, 2)}`
+        + (t.tip_mass ? `, tip ratio μ = M/(ρAL) = ${num(own.mu, 3)} ± ${num(own.mu_sd, 2)}` : '')
+        + ` (fitted to its tables; ${own.hub}). Point 2 is ${Math.abs(own.z_point2).toFixed(1)} standard errors from it`
+        + (own.flagged ? ': more than 3, the model misses this table. ' : '. ')
+        + 'This rig is another arm (its own hub and tip), so its columns compare different beams. ' + own.note) : ''));
   }
 
   /** The measured points: mean ± sd as error bars, or every trial. */

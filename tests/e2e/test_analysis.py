@@ -127,6 +127,9 @@ def test_import_analyse_switch_the_hidden_effect_on(server, page, hidden_csv, st
     assert page.locator("#modeshape-table option").count() == 14
     page.select_option("#modeshape-table", index=3)
     assert page.locator("#modeshape-values tbody tr").count() == 3
+    # each table beside its own (heavy-hub) thesis arm, point 2 judged in standard errors
+    own = page.inner_text(".modeshapes .ownarm")
+    assert "its own arm" in page.inner_text("#modeshape-values thead") and "standard errors" in own and "η" in own
 
     # the picture for the README: the fit, the ladder, the suspects and the curves, the hidden effect on
     dismiss_webgl_notice(page)
