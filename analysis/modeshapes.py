@@ -79,9 +79,16 @@ NOTE = ("Three points normalised to the third: point 3 is 1 by construction and 
         "mode shapes apart; the point-2 gap in standard errors (z) is the test.")
 
 
-def _own_shape(t: MeasuredTable, eta: float, mu: float) -> np.ndarray:
+@lru_cache(maxsize=4096)
+def _modes(eta: float, mu: float):
+    """The pinned-free modes 1–3 of a unit beam with hub ratio η and tip ratio μ (one root search serves
+    every table of the arm at these ratios)."""
     from plant.flexarm.modes import arm_modes
-    phi = arm_modes("pinned-free", t.mode, 1.0, mu, 0.0, eta).shape_xi(t.xi)[t.mode - 1]
+    return arm_modes("pinned-free", 3, 1.0, mu, 0.0, eta)
+
+
+def _own_shape(t: MeasuredTable, eta: float, mu: float) -> np.ndarray:
+    phi = _modes(float(eta), float(mu)).shape_xi(t.xi)[t.mode - 1]
     return phi / phi[-1]
 
 

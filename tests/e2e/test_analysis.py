@@ -124,8 +124,10 @@ def test_import_analyse_switch_the_hidden_effect_on(server, page, hidden_csv, st
                and abs(snapshot(page)["fit"] - after) < 1.0, what="a good value accepted")
 
     # the mode-shape check: the thesis's tables against this rig's model
-    assert page.locator("#modeshape-table option").count() == 14
+    # (the list comes from its own request: the first one fits the thesis's arms, a few seconds)
+    page.wait_for_function("document.querySelectorAll('#modeshape-table option').length === 14", timeout=60000)
     page.select_option("#modeshape-table", index=3)
+    page.wait_for_selector("#modeshape-values caption:has-text('B04')")
     assert page.locator("#modeshape-values tbody tr").count() == 3
     # each table beside its own (heavy-hub) thesis arm, point 2 judged in standard errors
     own = page.inner_text(".modeshapes .ownarm")
