@@ -494,6 +494,8 @@ def _parse_flexarm(r: _Reader) -> FlexArmRig:
     )
     modes = r.get("model", "modes", "any", None)
     if modes is not None and modes != AUTO:
+        if isinstance(modes, (int, float)) and not isinstance(modes, bool):
+            check_range("model.modes", modes, r.source)      # a number: its range, in words
         modes = _check("model.modes", modes, "posint", r)
         if modes > MAX_MODES:
             raise r.fail("model.modes", modes, f"must be between 1 and {MAX_MODES}, or \"auto\"")
