@@ -168,5 +168,8 @@ def listening_socket(settings):
     if settings.stream.send_buffer_kb is not None:
         sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, settings.stream.send_buffer_kb * 1024)
     sock.bind((settings.host, settings.port))
+    # listening from here on: a client that connects while the app is still starting up waits in the
+    # backlog instead of being refused (uvicorn only listens after "Application startup complete")
+    sock.listen(2048)
     sock.set_inheritable(True)
     return sock
